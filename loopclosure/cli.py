@@ -1,0 +1,132 @@
+"""The ``loopclosure`` command line. Heavy imports live inside the commands."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from .errors import LoopClosureError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Hierarchical visual loop closure (HTMap) with pluggable global descriptors.")
+
+# Core subsystems that add commands; each module has register(app). Plugins use the register_commands hook.
+COMMAND_MODULES = [
+    "loopclosure.sim.commands",
+    "loopclosure.evaluation.commands",
+    "loopclosure.learned_commands",
+]
+
+
+def progress_bar(description: str):
+    """A rich progress bar on stderr (stdout stays clean for --json output)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    return Progress(TextColumn(f"[bold]{description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=Console(stderr=True), transient=False)
+
+
+def console():
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+def build_config(config_file: Optional[Path], descriptor: Optional[str], features: Optional[str],
+                 overrides: Optional[List[str]]):
+    """The run configuration: file, then --descriptor/--features, then --set key=value."""
+    from .config import load_config
+
+    sets = list(overrides or [])
+    if descriptor:
+        sets.insert(0, f"descriptor.name={descriptor}")
+    if features:
+        sets.insert(0, f"features.name={features}")
+    return load_config(config_file, sets)
+
+
+@app.command()
+def run(
+    source: str = typer.Argument(..., help="a folder of images (natural order) or NAME:PATH, e.g. kitti:seq/00"),
+    out: Path = typer.Option(..., "--out", "-o", help="run folder to write"),
+    descriptor: Optional[str] = typer.Option(None, help="global descriptor plugin [default: phog]"),
+    features: Optional[str] = typer.Option(None, help="local features plugin [default: orb]"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML/JSON configuration file"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", help="override a key, e.g. --set t_nn=0.3"),
+    flat: bool = typer.Option(False, "--flat", help="search every past image, without locations (a baseline)"),
+    strict: bool = typer.Option(False, help="stop at an unreadable image instead of skipping it"),
+) -> None:
+    """Detect loop closures in an image sequence; write loops.txt, img2loc.txt and summary.json."""
+    from .datasets import open_source
+    from .runner import run as run_sequence, write_run
+
+    cfg = build_config(config, descriptor, features, (set_ or []) + (["flat=true"] if flat else []))
+    frames = open_source(source)
+    with progress_bar("detecting") as bar:
+        task = bar.add_task("frames", total=len(frames), info="")
+
+        def on_frame(done, total, result):
+            info = f"loops {on_frame.loops}"
+            on_frame.loops += bool(result.loop)
+            bar.update(task, completed=done, info=info)
+            if result.skipped:
+                console().print(f"[yellow]skipped frame {result.index}: {result.skipped}")
+
+        on_frame.loops = 0
+        result = run_sequence(frames, cfg, on_frame=on_frame, strict=strict)
+    summary = write_run(result, cfg, out, extra={"source": source})
+    console().print(
+        f"{summary['frames']} frames, {summary['locations']} locations, {summary['loops']} loops, "
+        f"{summary['per_frame_ms']['median']:.1f} ms/frame median -> {out}"
+    )
+
+
+@app.command("plugins")
+def list_plugins(as_json: bool = typer.Option(False, "--json", help="print a JSON list")) -> None:
+    """List the registered plugins: kind, name and the distribution that provides each."""
+    from . import plugins
+
+    specs = plugins.list_plugins()
+    if as_json:
+        typer.echo(json.dumps([s.as_dict() for s in specs], indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table("kind", "name", "distribution", "description")
+    for s in specs:
+        table.add_row(s.kind, s.name, f"{s.distribution} {s.version}".strip(), s.description)
+    Console().print(table)
+
+
+def _register_commands() -> None:
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if not name.startswith(exc.name or "?"):  # a missing dependency inside it is a real error
+                raise
+            continue
+        module.register(app)
+    from . import plugins
+
+    plugins.register_commands(app)
+
+
+def main(argv: Optional[List[str]] = None) -> None:
+    """Entry point: user errors are one line on stderr and exit status 1, never a traceback."""
+    try:
+        _register_commands()
+        app(args=argv, prog_name="loopclosure")
+    except LoopClosureError as exc:
+        console().print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
+        sys.exit(1)
+    except KeyboardInterrupt:
+        console().print("[red]interrupted")
+        sys.exit(130)

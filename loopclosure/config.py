@@ -1,0 +1,136 @@
+"""Configuration: validated pydantic sections, a ``load_config``/``write_config`` pair, and ``--set`` overrides."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .errors import ConfigError
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class DetectorConfig(_Section):
+    """Thresholds of the HTMap detector, with HTMap's defaults where it has them."""
+
+    t_nn: float | None = Field(None, gt=0, description="new-location distance threshold; None: the descriptor's default")
+    t_llc: float = Field(0.65, ge=0, le=1, description="location proposal threshold on 1 - normalised distance")
+    ratio: float = Field(0.8, gt=0, le=1, description="nearest-neighbour ratio test")
+    t_inliers: int = Field(45, ge=8, description="fundamental-matrix inliers needed to accept a loop")
+    max_location_images: int = Field(500, ge=1, description="a location holding this many images is full")
+    recent_window: int | None = Field(
+        None, ge=0,
+        description="images this recent are never candidates; None: 20 s of frames at a known frame rate, "
+        "else a tenth of the sequence length, clamped to [10, 300]",
+    )
+    location_update: Literal["pairwise", "members"] = Field(
+        "pairwise", description="pairwise: L = (L + g) / 2 (the study); members: mean of all member images"
+    )
+    filter_sigma: float = Field(1.0, gt=0, description="std of the Bayes filter's Gaussian diffusion, in images")
+    ransac_threshold: float = Field(3.0, gt=0, description="epipolar distance (pixels) for a RANSAC inlier")
+    flat: bool = Field(False, description="search every past image, without locations (a baseline)")
+    seed: int = Field(0, description="seed of RANSAC and every random choice")
+
+
+class PluginChoice(_Section):
+    """A plugin by name and the options passed to its factory."""
+
+    name: str
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+class Config(_Section):
+    """Everything a run needs, saved beside every result."""
+
+    descriptor: PluginChoice = PluginChoice(name="phog")
+    features: PluginChoice = PluginChoice(name="orb")
+    index: PluginChoice = PluginChoice(name="obindex")
+    matcher: PluginChoice = PluginChoice(name="bruteforce")
+    detector: DetectorConfig = DetectorConfig()
+
+
+def _describe(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        key = ".".join(str(p) for p in err["loc"])
+        parts.append(f"{key}: {err['msg']}")
+    return "; ".join(parts)
+
+
+def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    """``update`` laid over ``base``, section by section (a section's unknown keys are kept for validation)."""
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def validate(data: dict[str, Any], source: str = "configuration") -> Config:
+    """A ``Config`` from plain data, or a ``ConfigError`` naming the offending key."""
+    try:
+        return Config.model_validate(_merge(Config().model_dump(), data))
+    except ValidationError as exc:
+        raise ConfigError(f"{source}: {_describe(exc)}") from None
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Read a YAML or JSON configuration file (or the defaults) and apply ``key=value`` overrides."""
+    data: dict[str, Any] = {}
+    source = "configuration"
+    if path is not None:
+        path = Path(path)
+        source = str(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ConfigError(f"cannot read configuration {path}: {exc.strerror}") from None
+        try:
+            data = yaml.safe_load(text) or {}
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path} is not valid YAML/JSON: {str(exc).splitlines()[0]}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path} must hold a mapping of sections, not {type(data).__name__}")
+    for item in overrides or []:
+        apply_override(data, item)
+    return validate(data, source)
+
+
+_DETECTOR_KEYS = set(DetectorConfig.model_fields)
+
+
+def apply_override(data: dict[str, Any], item: str) -> None:
+    """Apply one ``key=value`` (value parsed as YAML); a bare detector key may drop its section."""
+    key, sep, raw = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError(f"--set expects key=value, got {item!r}")
+    parts = key.split(".")
+    if len(parts) == 1 and parts[0] in _DETECTOR_KEYS:
+        parts = ["detector", parts[0]]
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    node = data
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"--set {key}: {part!r} is not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+def write_config(config: Config, path: str | Path) -> None:
+    """Write the configuration as YAML (readable back with :func:`load_config`)."""
+    from .io import atomic_write_text
+
+    atomic_write_text(Path(path), yaml.safe_dump(json.loads(config.model_dump_json()), sort_keys=False))

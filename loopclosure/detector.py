@@ -1,0 +1,212 @@
+"""The HTMap loop-closure detector: one frame in, one ``FrameResult`` out."""
+
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from typing import Iterator
+
+import numpy as np
+
+from . import plugins
+from .bayes import BayesFilter, likelihood_from_scores
+from .config import Config
+from .errors import PluginError
+from .io import to_gray, to_uint8
+from .locations import LocationMap
+from .types import BinaryIndex, Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LoopClosure, Matcher
+from .verify import verify_epipolar
+
+STAGES = ("descriptor", "features", "proposals", "search", "filter", "verification", "update")
+
+
+def resolve_recent_window(configured: int | None, fps: float | None = None,
+                          sequence_length: int | None = None) -> int:
+    """The number of recent frames that are never loop candidates.
+
+    HTMap's 300 frames suit a 10-15 Hz camera but hide every loop of a short or sparsely
+    sampled sequence, so by default: 20 s of frames when the frame rate is known, else a
+    tenth of the sequence length, clamped to [10, 300]; 300 when neither is known.
+    """
+    if configured is not None:
+        return configured
+    if fps:
+        return int(min(300, max(10, round(20 * fps))))
+    if sequence_length:
+        return int(min(300, max(10, sequence_length // 10)))
+    return 300
+
+
+def _check_descriptor(g: np.ndarray, plugin: GlobalDescriptor, frame: Frame) -> np.ndarray:
+    g = np.asarray(g)
+    if g.shape != (plugin.dim,) or not np.issubdtype(g.dtype, np.number):
+        raise PluginError(
+            f"descriptor plugin {plugin.name!r} returned shape {g.shape} dtype {g.dtype} for frame "
+            f"{frame.name or frame.index}; its contract is a numeric vector of length {plugin.dim}"
+        )
+    return g.astype(np.float64)
+
+
+def _check_features(f: Features, plugin: LocalFeatures, frame: Frame) -> Features:
+    if (not isinstance(f, Features) or f.descriptors.dtype != np.uint8 or f.descriptors.ndim != 2
+            or f.points.shape != (f.descriptors.shape[0], 2)):
+        raise PluginError(
+            f"features plugin {plugin.name!r} broke its contract on frame {frame.name or frame.index}: "
+            "expected Features with N x 2 points and N x bytes uint8 descriptors"
+        )
+    return f
+
+
+class LoopDetector:
+    """Hierarchical loop-closure detection (HTMap with the 2023 study's corrections).
+
+    Feed frames in order with :meth:`process`. Plugins are chosen by name in the
+    configuration and built through the plugin registry, or passed in directly.
+    """
+
+    def __init__(self, config: Config | None = None, *, descriptor: GlobalDescriptor | None = None,
+                 features: LocalFeatures | None = None, matcher: Matcher | None = None,
+                 fps: float | None = None, sequence_length: int | None = None) -> None:
+        self.config = config or Config()
+        c = self.config
+        self.descriptor: GlobalDescriptor = descriptor or plugins.create("descriptor", c.descriptor.name, **c.descriptor.options)
+        self.features: LocalFeatures = features or plugins.create("features", c.features.name, **c.features.options)
+        self.matcher: Matcher = matcher or plugins.create("matcher", c.matcher.name, **c.matcher.options)
+        self._index_spec = plugins.get_spec("index", c.index.name)
+        self.params = c.detector
+        self.t_nn = self.params.t_nn if self.params.t_nn is not None else float(self.descriptor.default_t_nn)
+        self.recent_window = resolve_recent_window(self.params.recent_window, fps, sequence_length)
+        self.map = LocationMap(self.descriptor.metric, self._new_index, self.params.location_update)
+        self.filter = BayesFilter(sigma=self.params.filter_sigma)
+        self.active: int | None = None
+        self.frame_ids: list[int] = []  # the caller's frame index of each mapped image
+        self.image_features: list[Features] = []
+        self.image_descriptors: list[np.ndarray] = []
+        self._next_index = 0
+
+    def _new_index(self) -> BinaryIndex:
+        return plugins.create("index", self._index_spec.name, **self.config.index.options)
+
+    def __len__(self) -> int:
+        return len(self.frame_ids)
+
+    # --- the online API -------------------------------------------------------------------
+
+    def process(self, image: np.ndarray | Frame, index: int | None = None, name: str = "") -> FrameResult:
+        """Process the next frame; return its location, the verified loop if any, and stage timings."""
+        frame = image if isinstance(image, Frame) else Frame(
+            index=self._next_index if index is None else index, image=image, name=name)
+        self._next_index = frame.index + 1
+        timings: dict[str, float] = {}
+        with _timed(timings, "descriptor"):
+            frame.image = to_uint8(np.asarray(frame.image))
+            g = _check_descriptor(self.descriptor.describe(frame), self.descriptor, frame)
+        if not np.all(np.isfinite(g)):
+            return FrameResult(frame.index, None, skipped=f"descriptor plugin {self.descriptor.name!r} returned "
+                               "non-finite values", timings_ms=timings)
+        with _timed(timings, "features"):
+            feats = _check_features(self.features.extract(to_gray(frame.image)), self.features, frame)
+        if len(feats) == 0:
+            return FrameResult(frame.index, None, skipped="no keypoints", timings_ms=timings)
+
+        saved_belief = self.filter.belief.copy()
+        try:
+            result = self._detect(frame, g, feats, timings)
+        except BaseException:
+            self.filter.belief = saved_belief  # a failed frame leaves the state as it was
+            raise
+        result.timings_ms = timings
+        return result
+
+    def _detect(self, frame: Frame, g: np.ndarray, feats: Features, timings: dict[str, float]) -> FrameResult:
+        p = self.params
+        with _timed(timings, "proposals"):
+            if p.flat:
+                proposals = [0] if len(self.map) else []
+            else:
+                proposals = self.map.propose(g, p.t_llc, self.active)
+        with _timed(timings, "search"):
+            scores = self._search(proposals, feats, frame.index)
+        with _timed(timings, "filter"):
+            self.filter.predict()
+            if len(self.filter):
+                self.filter.update(likelihood_from_scores(len(self.filter), scores))
+            candidate = max(scores, key=lambda i: self.filter.belief[i]) if scores else None
+        loop = None
+        inliers = 0
+        with _timed(timings, "verification"):
+            if candidate is not None:
+                v = verify_epipolar(feats, self.image_features[candidate], self.matcher, p.ratio,
+                                    p.ransac_threshold, seed=p.seed * 1_000_003 + frame.index)
+                inliers = v.inliers
+                if v.inliers >= p.t_inliers:
+                    loop = LoopClosure(frame.index, self.frame_ids[candidate], v.inliers,
+                                       float(self.filter.belief[candidate]), v.query_points, v.match_points)
+        with _timed(timings, "update"):
+            location, opened = self._update_map(g, feats, frame, loop_image=candidate if loop else None)
+        return FrameResult(
+            index=frame.index, location=location, loop=loop,
+            candidate=None if candidate is None else self.frame_ids[candidate], candidate_inliers=inliers,
+            candidate_locations=proposals, new_location=opened,
+        )
+
+    def _search(self, proposals: list[int], feats: Features, frame_index: int) -> dict[int, float]:
+        """Scores of the old-enough images of the proposed locations (others keep the filter's prior)."""
+        newest_allowed = frame_index - self.recent_window
+        scores: dict[int, float] = {}
+        for loc_id in proposals:
+            loc = self.map.locations[loc_id]
+            if self.frame_ids[loc.images[0]] > newest_allowed:
+                continue  # every image of this location is too recent
+            for image, s in loc.index.search(feats.descriptors, self.params.ratio).items():
+                if self.frame_ids[image] <= newest_allowed:
+                    scores[image] = s
+        return scores
+
+    def _update_map(self, g: np.ndarray, feats: Features, frame: Frame,
+                    loop_image: int | None) -> tuple[int, bool]:
+        p = self.params
+        m = self.map
+        opened = False
+        if p.flat:
+            target = 0 if len(m) else m.open_location(g)
+            opened = len(m.locations[0].images) == 0
+        elif loop_image is not None:
+            target = m.image_location[loop_image]
+            if len(m.locations[target].images) >= p.max_location_images:
+                target, opened = m.open_location(g), True
+            if self.active is not None:
+                m.link(self.active, target)
+        elif self.active is None:
+            target, opened = m.open_location(g), True
+        else:
+            active = m.locations[self.active]
+            far = float(m.distances(g)[self.active]) > self.t_nn
+            if far or len(active.images) >= p.max_location_images:
+                target, opened = m.open_location(g), True
+                m.link(self.active, target)
+            else:
+                target = self.active
+        image = len(self.frame_ids)
+        m.add_image(target, image, g, feats.descriptors)
+        self.frame_ids.append(frame.index)
+        self.image_features.append(feats)
+        self.image_descriptors.append(g)
+        self.filter.add_pose()
+        self.active = target
+        return target, opened
+
+    # --- views ----------------------------------------------------------------------------
+
+    def image_to_location(self) -> dict[int, int]:
+        """The caller's frame index -> location id of every mapped image."""
+        return {f: loc for f, loc in zip(self.frame_ids, self.map.image_location)}
+
+
+@contextmanager
+def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[stage] = timings.get(stage, 0.0) + (time.perf_counter() - t0) * 1000.0

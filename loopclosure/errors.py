@@ -1,0 +1,17 @@
+"""Exceptions that carry a one-line message meant for the user."""
+
+
+class LoopClosureError(Exception):
+    """Base class: the command line prints the message, without a traceback, and exits 1."""
+
+
+class ConfigError(LoopClosureError):
+    """A configuration key is unknown, has the wrong type or is out of range."""
+
+
+class PluginError(LoopClosureError):
+    """A plugin is unknown, failed to build, or returned something that breaks its contract."""
+
+
+class InputError(LoopClosureError):
+    """An input file or folder is missing, unreadable or not what it should be."""
