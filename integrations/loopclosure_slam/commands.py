@@ -1,0 +1,65 @@
+"""``loopclosure slam SOURCE --out DIR``: the pipeline on a KITTI-layout sequence."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from loopclosure.errors import ConfigError
+
+from .posegraph import KERNELS
+
+BATCH_METHODS = ("lm", "gnc", "none")
+
+
+def slam(
+    source: Path = typer.Argument(..., help="KITTI-layout sequence folder (image_0|image_2, velodyne, calib.txt)"),
+    out: Path = typer.Option(..., "--out", "-o", help="result folder to write"),
+    kernel: str = typer.Option("cauchy", help=f"robust kernel of loop factors: {', '.join(KERNELS)}"),
+    kernel_param: Optional[float] = typer.Option(None, help="kernel parameter (whitened units) [default per kernel]"),
+    batch: str = typer.Option("lm", help="final batch solve: lm, gnc or none (iSAM2 estimate only)"),
+    keyframe_distance: float = typer.Option(2.0, help="new keyframe after this travel [m]"),
+    keyframe_rotation: float = typer.Option(10.0, help="new keyframe after this turn [deg]"),
+    voxel_size: float = typer.Option(1.0, help="voxel size of odometry and loop registration [m]"),
+    max_range: float = typer.Option(100.0, help="LiDAR points beyond this range are dropped [m]"),
+    local_map: int = typer.Option(1, help="loop target = scan plus this many neighbouring keyframes per side"),
+    max_frames: Optional[int] = typer.Option(None, help="stop after this many frames"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="detector YAML/JSON configuration"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", help="override a detector key, e.g. --set t_inliers=30"),
+) -> None:
+    """Loop-closing SLAM: KISS-ICP odometry, HTMap visual loops verified by ICP, GTSAM iSAM2 pose graph."""
+    from dataclasses import replace
+
+    from loopclosure.cli import build_config, console, progress_bar
+
+    from .constraints import RegistrationParams
+    from .odometry import KeyframePolicy
+    from .pipeline import SlamParams, run
+
+    if kernel not in KERNELS:
+        raise ConfigError(f"--kernel {kernel!r} is not one of: {', '.join(KERNELS)}")
+    if batch not in BATCH_METHODS:
+        raise ConfigError(f"--batch {batch!r} is not one of: {', '.join(BATCH_METHODS)}")
+    if voxel_size <= 0 or max_range <= 0 or keyframe_distance <= 0 or keyframe_rotation <= 0 or local_map < 0:
+        raise ConfigError("--voxel-size, --max-range, --keyframe-distance and --keyframe-rotation must be "
+                          "positive and --local-map non-negative")
+    cfg = build_config(config, None, None, set_)
+    params = SlamParams(keyframes=KeyframePolicy(keyframe_distance, keyframe_rotation),
+                        registration=replace(RegistrationParams(), voxel_size=voxel_size, max_range=max_range),
+                        kernel=kernel, kernel_param=kernel_param, local_map_keyframes=local_map, batch=batch,
+                        max_range_m=max_range, max_frames=max_frames)
+    with progress_bar("slam") as bar:
+        task = bar.add_task("frames", total=None, info="")
+
+        def on_frame(done: int, total: int, info: dict) -> None:
+            bar.update(task, completed=done, total=total,
+                       info=f"keyframes {info['keyframes']} loops {info['loops']}")
+
+        result = run(source, out, params, cfg, on_frame=on_frame)
+    s = result.summary
+    line = (f"{s['keyframes']} keyframes, loops {s['loops_accepted']} accepted / {s['loops_rejected']} rejected")
+    if "ate_optimized_m" in s:
+        line += f", ATE odometry {s['ate_odometry_m']:.3f} m -> optimised {s['ate_optimized_m']:.3f} m"
+    console().print(f"{line} -> {out}")

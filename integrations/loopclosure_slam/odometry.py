@@ -1,0 +1,77 @@
+"""LiDAR odometry with KISS-ICP used as a library, and keyframe selection by motion."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from kiss_icp.config import load_config
+from kiss_icp.kiss_icp import KissICP
+
+from .geometry import relative, rotation_angle_deg
+
+
+@dataclass(frozen=True)
+class KeyframePolicy:
+    """A frame becomes a keyframe once the sensor moved or turned this much since the last one."""
+
+    distance_m: float = 2.0
+    rotation_deg: float = 10.0
+
+
+@dataclass
+class Keyframe:
+    """One keyframe: its camera image, its scan (in the sensor frame) and its odometry pose."""
+
+    id: int  # keyframe number, 0..K-1: the pose graph key X(id)
+    frame: int  # the sequence's frame index
+    image: np.ndarray | None
+    scan: np.ndarray | None  # N x 3, sensor frame (deskewed by KISS-ICP)
+    pose: np.ndarray  # 4x4 odometry pose of the sensor in the odometry world frame
+    timestamp: float | None = None
+
+
+def kiss_config(max_range: float = 100.0, min_range: float = 0.0, deskew: bool = False,
+                voxel_size: float | None = None):
+    """A KISS-ICP configuration through its own loader (voxel size from the range as KISS-ICP does)."""
+    config = load_config(None)
+    config.data.max_range = max_range
+    config.data.min_range = min_range
+    config.data.deskew = deskew
+    config.mapping.voxel_size = voxel_size if voxel_size is not None else max_range / 100.0
+    config.registration.max_num_threads = 1
+    return config
+
+
+class LidarOdometry:
+    """KISS-ICP frame-to-map odometry; ``step`` returns the pose of each new scan."""
+
+    def __init__(self, config=None) -> None:
+        self.config = config or kiss_config()
+        self._icp = KissICP(self.config)
+
+    def step(self, points: np.ndarray, timestamps: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Register one scan; return (its 4x4 pose, the deskewed scan in the sensor frame)."""
+        points = np.ascontiguousarray(points, dtype=np.float64)
+        stamps = np.zeros(len(points)) if timestamps is None else np.asarray(timestamps, np.float64)
+        frame, _ = self._icp.register_frame(points, stamps)
+        return self._icp.last_pose.copy(), np.asarray(frame)
+
+
+class KeyframeSelector:
+    """Decides which odometry poses become keyframes (the first always does)."""
+
+    def __init__(self, policy: KeyframePolicy | None = None) -> None:
+        self.policy = policy or KeyframePolicy()
+        self._last: np.ndarray | None = None
+
+    def accept(self, pose: np.ndarray) -> bool:
+        if self._last is None:
+            self._last = pose
+            return True
+        motion = relative(self._last, pose)
+        if (np.linalg.norm(motion[:3, 3]) >= self.policy.distance_m
+                or rotation_angle_deg(motion[:3, :3]) >= self.policy.rotation_deg):
+            self._last = pose
+            return True
+        return False

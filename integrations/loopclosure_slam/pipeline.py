@@ -1,0 +1,167 @@
+"""The SLAM pipeline behind ``loopclosure slam``: KISS-ICP odometry, HTMap loops, iSAM2 pose graph.
+
+``run`` reads a KITTI-layout sequence, selects keyframes by motion, closes loops through
+``LoopCloser`` and keeps the GTSAM graph solved with iSAM2 as loops arrive; it writes the
+trajectories, the g2o graph, the loops, a plot and ``summary.json`` (with ATE when ground
+truth exists).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from loopclosure.config import Config, write_config
+from loopclosure.io import atomic_write_text
+
+from .api import LoopCloser, LoopCloserOptions
+from .constraints import RegistrationParams
+from .geometry import ate_rmse, invert
+from .kitti import KittiSequence, open_sequence
+from .odometry import KeyframePolicy, KeyframeSelector, LidarOdometry, kiss_config
+from .outputs import write_loops, write_plot, write_trajectories
+from .posegraph import PoseGraph, RobustKernel
+
+# Frames this close in travel to the query are not loop candidates (they are odometry's job).
+RECENT_TRAVEL_M = 40.0
+# A loop moves many poses at once: extra iSAM2 iterations let relinearisation catch up.
+LOOP_EXTRA_ISAM_ITERATIONS = 2
+
+
+@dataclass
+class SlamParams:
+    keyframes: KeyframePolicy = field(default_factory=KeyframePolicy)
+    registration: RegistrationParams = field(default_factory=RegistrationParams)
+    kernel: str = "cauchy"
+    kernel_param: float | None = None
+    local_map_keyframes: int = 1
+    batch: str = "lm"  # final batch solve: lm, gnc or none
+    max_range_m: float = 100.0
+    deskew: bool = False
+    max_frames: int | None = None
+
+
+@dataclass
+class SlamResult:
+    summary: dict
+    keyframe_frames: list[int]
+    odometry: np.ndarray  # K x 4 x 4, camera frame
+    optimized: np.ndarray
+
+
+def run(source: str | Path, out: str | Path, params: SlamParams | None = None, config: Config | None = None,
+        on_frame: Callable[[int, int, dict], None] | None = None) -> SlamResult:
+    """Run the pipeline on a KITTI-layout sequence folder and write its results to ``out``."""
+    params = params or SlamParams()
+    config = config or Config()
+    out = Path(out)
+    seq = open_sequence(source)
+    n_frames = len(seq) if params.max_frames is None else min(len(seq), params.max_frames)
+    state = _State(seq, params, config)
+    for f in range(n_frames):
+        state.step(f)
+        if on_frame:
+            on_frame(f + 1, n_frames, {"keyframes": len(state.graph), "loops": len(state.closer.constraints)})
+    optimized_values = _final_solve(state.graph, params.batch)
+    return _write(out, seq, state, optimized_values, params, config)
+
+
+class _State:
+    """Everything the per-frame loop updates."""
+
+    def __init__(self, seq: KittiSequence, params: SlamParams, config: Config) -> None:
+        self.seq = seq
+        self.params = params
+        self.odometry = LidarOdometry(kiss_config(max_range=params.max_range_m, deskew=params.deskew,
+                                                  voxel_size=params.registration.voxel_size))
+        self.selector = KeyframeSelector(params.keyframes)
+        recent = max(10, int(round(RECENT_TRAVEL_M / params.keyframes.distance_m)))
+        self.closer = LoopCloser(seq.K, seq.T_cam_velo, config,
+                                 LoopCloserOptions(params.registration, params.local_map_keyframes, recent))
+        self.graph = PoseGraph(RobustKernel(params.kernel, params.kernel_param))
+        self.keyframe_frames: list[int] = []
+        self.timings: list[dict[str, float]] = []  # one per keyframe
+        self._odometry_ms = 0.0  # odometry time of the frames since the last keyframe
+        self.frames_processed = 0
+
+    def step(self, f: int) -> None:
+        t0 = time.perf_counter()
+        pose, scan = self.odometry.step(self.seq.scan(f))
+        self._odometry_ms += (time.perf_counter() - t0) * 1000.0
+        self.frames_processed += 1
+        if not self.selector.accept(pose):
+            return
+        k = self.graph.add_keyframe(pose)
+        self.keyframe_frames.append(f)
+        result = self.closer.add_keyframe(k, self.seq.image(f), pose, scan)
+        t0 = time.perf_counter()
+        if result.constraint is not None:
+            self.graph.add_loop(result.constraint)
+        graph_ms = (time.perf_counter() - t0) * 1000.0
+        isam_s = self.graph.update(LOOP_EXTRA_ISAM_ITERATIONS if result.constraint is not None else 0)
+        self.timings.append({"odometry": self._odometry_ms, **result.timings_ms, "graph": graph_ms,
+                             "isam2": isam_s * 1000.0})
+        self._odometry_ms = 0.0
+
+
+def _final_solve(graph: PoseGraph, batch: str):
+    if batch == "none" or not len(graph):
+        return graph.estimate()
+    return graph.optimize_batch(batch)
+
+
+def _to_camera(poses: np.ndarray, T_cam_velo: np.ndarray) -> np.ndarray:
+    """LiDAR poses (first scan's frame) -> camera poses in the first camera's frame, like KITTI GT."""
+    T_velo_cam = invert(T_cam_velo)
+    return np.stack([T_cam_velo @ T @ T_velo_cam for T in poses])
+
+
+def _timing_summary(timings: list[dict[str, float]]) -> dict:
+    if not timings:
+        return {}
+    keys = timings[0].keys()
+    return {k: {"mean_ms": round(float(np.mean([t[k] for t in timings])), 3),
+                "median_ms": round(float(np.median([t[k] for t in timings])), 3),
+                "max_ms": round(float(np.max([t[k] for t in timings])), 3)} for k in keys}
+
+
+def _write(out: Path, seq: KittiSequence, state: _State, values, params: SlamParams, config: Config) -> SlamResult:
+    out.mkdir(parents=True, exist_ok=True)
+    graph = state.graph
+    odometry = _to_camera(np.stack(graph.odometry), seq.T_cam_velo)
+    optimized = _to_camera(graph.trajectory(values), seq.T_cam_velo)
+    frames = state.keyframe_frames
+    stamps = seq.times[frames] if seq.times is not None else np.asarray(frames, dtype=np.float64)
+    write_trajectories(out, odometry, optimized, stamps)
+    graph.write_g2o(out / "pose_graph.g2o", values)
+    write_loops(out, frames, state.closer.constraints, state.closer.rejections)
+    gt = seq.gt_poses[frames] if seq.gt_poses is not None else None
+    if gt is not None:
+        atomic_write_text(out / "ground_truth.kitti.txt", "".join(
+            " ".join(f"{v:.9e}" for v in T[:3].ravel()) + "\n" for T in gt))
+    write_plot(out / "trajectory.png", odometry, optimized, gt, state.closer.constraints, f"{seq.name}: SLAM")
+    summary = {
+        "source": str(seq.root),
+        "frames": state.frames_processed,
+        "keyframes": len(graph),
+        "loops_detected": len(state.closer.constraints) + len(state.closer.rejections),
+        "loops_accepted": len(state.closer.constraints),
+        "loops_rejected": len(state.closer.rejections),
+        "rejection_reasons": sorted({r.reason.split(" (")[0] for r in state.closer.rejections}),
+        "kernel": params.kernel,
+        "batch": params.batch,
+        "per_keyframe": _timing_summary(state.timings),
+    }
+    if gt is not None:
+        summary["ate_odometry_m"] = round(ate_rmse(odometry[:, :3, 3], gt[:, :3, 3]), 4)
+        summary["ate_optimized_m"] = round(ate_rmse(optimized[:, :3, 3], gt[:, :3, 3]), 4)
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(out / "slam_config.json", json.dumps(asdict(params), indent=2) + "\n")
+    write_config(config, out / "config.yaml")
+    atomic_write_text(out / "timings.jsonl", "".join(json.dumps(t) + "\n" for t in state.timings))
+    return SlamResult(summary, frames, odometry, optimized)

@@ -1,0 +1,123 @@
+"""Constraint conversion: frame changes, inverse directions, units, the essential-matrix convention."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from loopclosure_slam.constraints import LoopConstraint, adjoint, point_to_point_hessian, skew
+from loopclosure_slam.epipolar import camera_motion
+from loopclosure_slam.geometry import (align_rigid, ate_rmse, change_frame, invert, make_pose, orthonormalize,
+                                       pose_error, relative, transform_points)
+
+KITTI_K = np.array([[718.856, 0, 607.1928], [0, 718.856, 185.2157], [0, 0, 1]])
+
+
+def random_pose(rng, scale=5.0):
+    return make_pose(Rotation.random(random_state=rng.integers(1 << 30)).as_matrix(), rng.normal(0, scale, 3))
+
+
+def test_adjoint_matches_gtsam():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        T = random_pose(rng)
+        assert np.allclose(adjoint(T), gtsam.Pose3(T).AdjointMap(), atol=1e-9)
+
+
+def test_hessian_closed_form_matches_per_point_sum():
+    rng = np.random.default_rng(1)
+    pts = rng.normal(0, 10, (50, 3))
+    H = sum(np.hstack([-skew(p), np.eye(3)]).T @ np.hstack([-skew(p), np.eye(3)]) for p in pts)
+    assert np.allclose(point_to_point_hessian(pts), H)
+
+
+def test_inverse_constraint_moves_pose_and_information():
+    """Sample T exp(xi) with xi ~ N(0, cov); the inverses' tangent spread matches inverse()'s covariance."""
+    rng = np.random.default_rng(2)
+    T = random_pose(rng)
+    cov = np.diag([0.01, 0.02, 0.015, 0.05, 0.1, 0.08]) ** 2
+    c = LoopConstraint(3, 9, T, np.linalg.inv(cov), inliers=50, score=0.9)
+    inv = c.inverse()
+    assert (inv.i, inv.j) == (9, 3)
+    assert np.allclose(inv.T_i_j, np.linalg.inv(T))
+    assert np.allclose(inv.inverse().T_i_j, T) and np.allclose(inv.inverse().information, c.information)
+    base = gtsam.Pose3(T)
+    samples = rng.multivariate_normal(np.zeros(6), cov, 4000)
+    xs = np.array([gtsam.Pose3.Logmap(base.inverse().between(base.compose(gtsam.Pose3.Expmap(x)).inverse()))
+                   for x in samples])
+    # whitened by the predicted covariance, the sample covariance is the identity (up to sampling noise)
+    L = np.linalg.cholesky(np.linalg.inv(inv.information))
+    W = np.linalg.solve(L, np.linalg.solve(L, np.cov(xs.T)).T)
+    assert np.abs(W - np.eye(6)).max() < 0.12
+    # the naive (un-transported) information would be clearly wrong
+    L0 = np.linalg.cholesky(cov)
+    W0 = np.linalg.solve(L0, np.linalg.solve(L0, np.cov(xs.T)).T)
+    assert np.abs(W0 - np.eye(6)).max() > 0.5
+
+
+def test_change_frame_round_trip_and_meaning():
+    rng = np.random.default_rng(3)
+    T_cam_velo = random_pose(rng, 1.0)
+    motion_cam = random_pose(rng)
+    motion_velo = change_frame(motion_cam, T_cam_velo)
+    # the same physical motion: a Velodyne point moved in the Velodyne frame equals moving it in the camera frame
+    p = rng.normal(0, 3, (10, 3))
+    lhs = transform_points(T_cam_velo @ motion_velo, p)
+    rhs = transform_points(motion_cam @ T_cam_velo, p)
+    assert np.allclose(lhs, rhs)
+    assert np.allclose(change_frame(motion_velo, invert(T_cam_velo)), motion_cam)
+
+
+def test_relative_is_between_convention():
+    rng = np.random.default_rng(4)
+    A, B = random_pose(rng), random_pose(rng)
+    assert np.allclose(relative(A, B), gtsam.Pose3(A).between(gtsam.Pose3(B)).matrix())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_camera_motion_convention_and_unit_translation(seed):
+    """camera_motion returns the query camera's pose in the match camera: x_match = R x_query + t."""
+    rng = np.random.default_rng(seed)
+    T_match_query = make_pose(Rotation.from_euler("xyz", rng.normal(0, 5, 3), degrees=True).as_matrix(),
+                              rng.normal(0, 1, 3) + [0, 0, 1.5])
+    X_match = np.column_stack([rng.uniform(-15, 15, 300), rng.uniform(-3, 3, 300), rng.uniform(8, 40, 300)])
+    X_query = transform_points(invert(T_match_query), X_match)
+    keep = X_query[:, 2] > 1
+
+    def project(X):
+        x = X @ KITTI_K.T
+        return x[:, :2] / x[:, 2:]
+
+    q, m = project(X_query[keep]), project(X_match[keep])
+    motion = camera_motion(q, m, KITTI_K, threshold_px=0.5)
+    assert motion is not None
+    _, rot_err = pose_error(make_pose(motion.R), make_pose(T_match_query[:3, :3]))
+    assert rot_err < 0.2
+    assert np.isclose(np.linalg.norm(motion.direction), 1.0)
+    true_dir = T_match_query[:3, 3] / np.linalg.norm(T_match_query[:3, 3])
+    assert np.degrees(np.arccos(np.clip(motion.direction @ true_dir, -1, 1))) < 1.0
+
+
+def test_camera_motion_needs_correspondences():
+    assert camera_motion(np.zeros((5, 2)), np.zeros((5, 2)), KITTI_K) is None
+
+
+def test_orthonormalize_repairs_rounded_rotations():
+    R = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    T = make_pose(np.round(R, 5), [1, 2, 3])
+    fixed = orthonormalize(T)
+    assert np.allclose(fixed[:3, :3] @ fixed[:3, :3].T, np.eye(3), atol=1e-12)
+    assert np.allclose(fixed[:3, 3], [1, 2, 3])
+
+
+def test_ate_is_invariant_to_a_rigid_motion_and_measures_noise():
+    rng = np.random.default_rng(5)
+    traj = np.cumsum(rng.normal(0, 1, (200, 3)), axis=0)
+    moved = transform_points(random_pose(rng), traj)
+    assert ate_rmse(moved, traj) < 1e-9
+    noisy = traj + rng.normal(0, 0.1, traj.shape)
+    assert 0.12 < ate_rmse(noisy, traj) < 0.2  # sqrt(3) * 0.1 minus what alignment absorbs
+    T = align_rigid(moved, traj)
+    assert np.allclose(transform_points(T, moved), traj, atol=1e-9)
