@@ -51,7 +51,9 @@ class BayesFilter:
             return
         r = self.kernel.size // 2
         if self.corrected:
-            padded = np.pad(self.belief, r, mode="reflect" if n > 1 else "edge")
+            # reflect about the sequence ends (scipy.ndimage's "reflect", numpy's "symmetric"):
+            # mass pushed past an end comes back in, so the diffusion conserves it exactly
+            padded = np.pad(self.belief, r, mode="symmetric")
             spread = np.convolve(padded, self.kernel, mode="valid")
             spread += (1.0 - self.diffusion) * self.belief.sum() / n
         else:

@@ -33,6 +33,8 @@ class DetectorConfig(_Section):
         "pairwise", description="pairwise: L = (L + g) / 2 (the study); members: mean of all member images"
     )
     filter_sigma: float = Field(1.0, gt=0, description="std of the Bayes filter's Gaussian diffusion, in images")
+    verify_candidates: int = Field(1, ge=1, description="most probable images verified, best first, until one "
+                                   "passes (HTMap verifies 1)")
     ransac_threshold: float = Field(3.0, gt=0, description="epipolar distance (pixels) for a RANSAC inlier")
     flat: bool = Field(False, description="search every past image, without locations (a baseline)")
     seed: int = Field(0, description="seed of RANSAC and every random choice")

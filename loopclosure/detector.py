@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -66,8 +66,11 @@ class LoopDetector:
 
     def __init__(self, config: Config | None = None, *, descriptor: GlobalDescriptor | None = None,
                  features: LocalFeatures | None = None, matcher: Matcher | None = None,
-                 fps: float | None = None, sequence_length: int | None = None) -> None:
+                 fps: float | None = None, sequence_length: int | None = None,
+                 proposer: Callable[["LoopDetector", Frame, np.ndarray], list[int]] | None = None) -> None:
         self.config = config or Config()
+        # replaces the descriptor's location proposals, e.g. by the ground truth's (the oracle mode)
+        self.proposer = proposer
         c = self.config
         self.descriptor: GlobalDescriptor = descriptor or plugins.create("descriptor", c.descriptor.name, **c.descriptor.options)
         self.features: LocalFeatures = features or plugins.create("features", c.features.name, **c.features.options)
@@ -123,6 +126,8 @@ class LoopDetector:
         with _timed(timings, "proposals"):
             if p.flat:
                 proposals = [0] if len(self.map) else []
+            elif self.proposer is not None:
+                proposals = self.proposer(self, frame, g)
             else:
                 proposals = self.map.propose(g, p.t_llc, self.active)
         with _timed(timings, "search"):
@@ -131,17 +136,19 @@ class LoopDetector:
             self.filter.predict()
             if len(self.filter):
                 self.filter.update(likelihood_from_scores(len(self.filter), scores))
-            candidate = max(scores, key=lambda i: self.filter.belief[i]) if scores else None
+            ranked = sorted(scores, key=lambda i: -self.filter.belief[i])[: p.verify_candidates]
         loop = None
-        inliers = 0
+        candidate, inliers = (ranked[0], 0) if ranked else (None, 0)
         with _timed(timings, "verification"):
-            if candidate is not None:
-                v = verify_epipolar(feats, self.image_features[candidate], self.matcher, p.ratio,
+            for image in ranked:
+                v = verify_epipolar(feats, self.image_features[image], self.matcher, p.ratio,
                                     p.ransac_threshold, seed=p.seed * 1_000_003 + frame.index)
-                inliers = v.inliers
+                if v.inliers > inliers or image == ranked[0]:
+                    candidate, inliers = image, v.inliers
                 if v.inliers >= p.t_inliers:
-                    loop = LoopClosure(frame.index, self.frame_ids[candidate], v.inliers,
-                                       float(self.filter.belief[candidate]), v.query_points, v.match_points)
+                    loop = LoopClosure(frame.index, self.frame_ids[image], v.inliers,
+                                       float(self.filter.belief[image]), v.query_points, v.match_points)
+                    break
         with _timed(timings, "update"):
             location, opened = self._update_map(g, feats, frame, loop_image=candidate if loop else None)
         return FrameResult(

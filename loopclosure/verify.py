@@ -36,7 +36,10 @@ def verify_epipolar(query: Features, match: Features, matcher: Matcher, ratio: f
     p1 = query.points[pairs[:, 0]].astype(np.float32)
     p2 = match.points[pairs[:, 1]].astype(np.float32)
     cv2.setRNGSeed(int(seed) & 0x7FFFFFFF)
-    F, mask = cv2.findFundamentalMat(p1, p2, cv2.USAC_MAGSAC, threshold, 0.999, 2000)
+    try:
+        F, mask = cv2.findFundamentalMat(p1, p2, cv2.USAC_MAGSAC, threshold, 0.999, 2000)
+    except cv2.error:  # degenerate correspondences (e.g. all on a line): no model, no loop
+        return _empty()
     if F is None or mask is None:
         return _empty()
     keep = mask.ravel().astype(bool)

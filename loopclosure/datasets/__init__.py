@@ -1,21 +1,29 @@
 """Dataset loaders by name; only the chosen loader's module is imported.
 
 A SOURCE is a folder of images (natural order) or ``NAME:PATH`` for a dataset layout,
-e.g. ``kitti:/data/kitti/sequences/00``. Plugins add loaders with ``register_datasets``.
+e.g. ``kitti:/data/kitti/sequences/00``, with loader options after ``?``:
+``nordland:/data/nordland?step=10&scale=4``. Plugins add loaders with ``register_datasets``.
 """
 
 from __future__ import annotations
 
 import importlib
+import inspect
 from pathlib import Path
-from typing import Protocol, Sequence
+from typing import Protocol, Sequence, runtime_checkable
 
 from ..errors import InputError
 from ..types import Frame
+from .options import parse_spec
 
 # name -> "module:factory", imported only when chosen
 BUILTIN: dict[str, str] = {
     "folder": "loopclosure.datasets.folder:ImageFolder",
+    "kitti": "loopclosure.datasets.kitti:KittiSequence",
+    "citycentre": "loopclosure.datasets.stereo_pairs:CityCentre",
+    "newcollege": "loopclosure.datasets.stereo_pairs:NewCollege",
+    "stlucia": "loopclosure.datasets.stlucia:StLucia",
+    "nordland": "loopclosure.datasets.nordland:Nordland",
 }
 
 
@@ -48,14 +56,34 @@ def _factory(name: str):
 
 
 def open_source(spec: str | Path, **options) -> FrameSource:
-    """Open a folder of images or a ``NAME:PATH`` dataset spec."""
+    """Open a folder of images or a ``NAME:PATH?key=value&...`` dataset spec (see ``options.py``)."""
     text = str(spec)
-    name, sep, rest = text.partition(":")
-    if sep and len(name) > 1 and not Path(text).exists():  # "C:\\..." and existing paths are plain folders
-        return _factory(name)(rest, **options)
-    return _factory("folder")(text, **options)
+    if Path(text).exists():  # an existing path is a plain folder, even with ":" or "?" in it
+        return _build("folder", text, options)
+    head, parsed = parse_spec(text)
+    options = {**parsed, **options}
+    name, sep, rest = head.partition(":")
+    if sep and len(name) > 1 and not Path(head).exists():  # "C:\\..." and existing paths are plain folders
+        return _build(name, rest, options)
+    return _build("folder", head, options)
+
+
+def _build(name: str, path: str, options: dict) -> FrameSource:
+    factory = _factory(name)
+    try:
+        inspect.signature(factory).bind(path, **options)
+    except TypeError as exc:
+        raise InputError(f"dataset {name!r}: {exc} (options are given as NAME:PATH?key=value&key=value)") from None
+    return factory(path, **options)
 
 
 def frames_of(source: Sequence[Frame]):
     for i in range(len(source)):
         yield source[i]
+
+
+@runtime_checkable
+class GroundTruthSource(Protocol):
+    """A source that knows its own loop ground truth (from poses, GPS, or its layout)."""
+
+    def ground_truth(self, **options): ...

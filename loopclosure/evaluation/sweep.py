@@ -1,0 +1,139 @@
+"""Sweeps: a grid of descriptors x detector parameters, each point an independent run in its own folder.
+
+``run_grid_point`` is a pure top-level function (picklable arguments in, one results row out) so
+that any executor can run the grid: local processes here, a cluster elsewhere. A point whose
+``result.json`` exists is not run again, so an interrupted sweep resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Callable, Sequence
+
+from ..io import atomic_write_text
+from .grid import GridPoint
+
+COLUMNS = [
+    "label", "descriptor", "oracle", "params", "t_nn", "t_inliers", "locations", "precision", "recall",
+    "tp", "fp", "tn", "fn", "recall_at_100_precision", "t_inliers_at_100_precision", "fplc", "fplc_per_frame",
+    "distinctiveness", "continuity_fraction_short", "t_ci", "locations_searched_per_frame", "runtime_s",
+    "per_frame_ms", "frames", "run_dir",
+]
+
+
+def run_grid_point(point: dict, source: str, gt: str, out: str, margin: int = 10,
+                   base_config: dict | None = None, continuity: dict | None = None) -> dict:
+    """Run one grid point into ``out/<point id>/`` and return its results row (or the saved one)."""
+    from ..config import apply_override, validate
+    from ..datasets import open_source
+    from ..detector import LoopDetector
+    from ..runner import run, write_run
+    from .analysis import ContinuitySettings, continuity as continuity_of, distinctiveness
+    from .groundtruth import load_ground_truth
+    from .grid import descriptor_choice
+    from .oracle import OracleProposer
+    from .runs import evaluate_run, read_run
+
+    p = GridPoint.from_dict(point)
+    run_dir = Path(out) / p.id
+    saved = run_dir / "result.json"
+    if saved.is_file():
+        return json.loads(saved.read_text())
+
+    name, options = descriptor_choice(p.descriptor)
+    data = json.loads(json.dumps(base_config or {}))
+    data["descriptor"] = {"name": name, "options": options}
+    for key, value in p.params.items():
+        apply_override(data, f"{key}={json.dumps(value)}")
+    config = validate(data, f"grid point {p.id}")
+    frames = open_source(source)
+    truth = load_ground_truth(gt)
+    detector = LoopDetector(config, fps=frames.fps, sequence_length=len(frames),
+                            proposer=OracleProposer(truth) if p.oracle else None)
+    result = run(frames, config, detector=detector)
+    write_run(result, config, run_dir, extra={"source": source, "ground_truth": gt, "grid_point": p.as_dict()})
+    evaluation = evaluate_run(read_run(run_dir), truth, margin)
+    settings = ContinuitySettings(**(continuity or {"fps": frames.fps or 10.0}))
+    record = read_run(run_dir)
+    cont = continuity_of(record.image_location, settings)
+    evaluation["continuity"] = cont
+    evaluation["distinctiveness"] = distinctiveness(evaluation.get("fplc", 0))
+    atomic_write_text(run_dir / "eval.json", json.dumps(evaluation, indent=2) + "\n")
+    row = {
+        "label": p.label, "descriptor": p.descriptor, "oracle": p.oracle, "params": json.dumps(p.params),
+        "t_nn": result.t_nn, "t_inliers": config.detector.t_inliers, "frames": len(result.frames),
+        "per_frame_ms": evaluation["runtime"]["per_frame_mean_ms"], "run_dir": str(run_dir),
+        "continuity_fraction_short": cont["continuity_fraction_short"], "t_ci": cont["t_ci"],
+        "distinctiveness": evaluation["distinctiveness"],
+        **{k: evaluation.get(k) for k in ("locations", "precision", "recall", "tp", "fp", "tn", "fn",
+                                          "recall_at_100_precision", "t_inliers_at_100_precision", "fplc",
+                                          "fplc_per_frame", "locations_searched_per_frame", "runtime_s")},
+    }
+    atomic_write_text(saved, json.dumps(row, indent=2) + "\n")
+    return row
+
+
+def _worker_init() -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # the parallelism is across runs; threads inside each would oversubscribe
+
+
+def run_points(points: Sequence[GridPoint], source: str, gt: str, out: Path, jobs: int = 1, margin: int = 10,
+               base_config: dict | None = None, continuity: dict | None = None,
+               on_done: Callable[[dict], None] | None = None) -> list[dict]:
+    """Run every point (``jobs`` local processes; 1 = in this process), rows in grid order."""
+    import multiprocessing
+
+    args = [(p.as_dict(), source, gt, str(out), margin, base_config, continuity) for p in points]
+    rows: list[dict | None] = [None] * len(points)
+    if jobs <= 1:
+        for k, a in enumerate(args):
+            rows[k] = run_grid_point(*a)
+            if on_done:
+                on_done(rows[k])
+        return rows  # type: ignore[return-value]
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_worker_init) as pool:
+        futures = {pool.submit(run_grid_point, *a): k for k, a in enumerate(args)}
+        for fut in as_completed(futures):
+            rows[futures[fut]] = fut.result()
+            if on_done:
+                on_done(rows[futures[fut]])
+    return rows  # type: ignore[return-value]
+
+
+def write_results(rows: Sequence[dict], out: Path) -> Path:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=COLUMNS, extrasaction="ignore")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in COLUMNS})
+    path = Path(out) / "results.csv"
+    atomic_write_text(path, buf.getvalue())
+    return path
+
+
+def write_report(rows: Sequence[dict], out: Path, title: str) -> list[Path]:
+    """results.csv, the sweep plots, the PR curves of each label's best run, and index.html."""
+    from .plots import plot_pr_curves, plot_sweep, write_html
+
+    out = Path(out)
+    write_results(rows, out)
+    images = plot_sweep(rows, out, title)
+    best: dict[str, dict] = {}
+    for r in rows:
+        score = r.get("recall_at_100_precision") or 0.0
+        if r["label"] not in best or score > (best[r["label"]].get("recall_at_100_precision") or 0.0):
+            best[r["label"]] = r
+    curves = {}
+    for label, r in best.items():
+        ev = json.loads((Path(r["run_dir"]) / "eval.json").read_text())
+        curves[f"{label} t_nn={r['t_nn']:.3g}"] = ev.get("pr_curve", [])
+    images.append(plot_pr_curves(curves, out / "pr_curves.png", title))
+    write_html(out, title, images, rows, [c for c in COLUMNS if c not in ("run_dir", "params")])
+    return images

@@ -1,0 +1,118 @@
+"""A generated sequence: a world, a drive through it, and a camera and LiDAR on the vehicle.
+
+Frames are rendered on demand, so a sequence of any length costs only its trajectory in memory.
+Everything is a function of the seed and the frame index: the same seed gives the same bytes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..types import Frame
+from .lidar import Lidar, Scan, scan
+from .noise import rng_for
+from .render import Camera, CameraImage, Lighting, TextureBank, render
+from .trajectory import DriveParams, Trajectory, drive
+from .world import World, WorldParams
+
+# vehicle body frame: x forward, y left, z up, origin on the road below the camera
+BODY_FROM_CAMERA_ROTATION = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+LIDAR_FORWARD = -0.27  # the LiDAR sits behind the camera, as on KITTI's car
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that defines a sequence; written beside it as ``world.json``."""
+
+    frames: int = 600
+    seed: int = 0
+    width: int = 640
+    height: int = 480
+    appearance_change: float = 1.0  # 0: constant light; 1: exposure, sun and noise drift over minutes
+    world: WorldParams = field(default_factory=WorldParams)
+    drive: DriveParams = field(default_factory=DriveParams)
+    lidar: Lidar = field(default_factory=Lidar)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "SimConfig":
+        data = dict(data)
+        return cls(world=WorldParams(**data.pop("world", {})), drive=DriveParams(**data.pop("drive", {})),
+                   lidar=Lidar(**data.pop("lidar", {})), **data)
+
+
+def _transform(rotation: np.ndarray, translation) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rotation
+    T[:3, 3] = translation
+    return T
+
+
+class SimSequence:
+    """A FrameSource over a generated drive; also renders LiDAR scans and reports poses."""
+
+    def __init__(self, config: SimConfig | None = None) -> None:
+        self.config = c = config or SimConfig()
+        if c.frames < 1 or c.width < 16 or c.height < 16:
+            raise ValueError("a sequence needs at least one frame and an image of at least 16 x 16")
+        self.world = World(c.seed, c.world)
+        self.trajectory: Trajectory = drive(self.world, c.frames, c.seed, c.drive)
+        self.camera = Camera(width=c.width, height=c.height)
+        self.lidar = c.lidar
+        self.bank = TextureBank(self.world)
+        self.name = f"sim-seed{c.seed}"
+        self.fps = c.drive.fps
+        self.body_from_camera = _transform(BODY_FROM_CAMERA_ROTATION, [0.0, 0.0, self.camera.mount_height])
+        self.body_from_lidar = _transform(np.eye(3), [LIDAR_FORWARD, 0.0, self.lidar.mount_height])
+        self.camera_from_lidar = np.linalg.inv(self.body_from_camera) @ self.body_from_lidar  # KITTI's Tr
+
+    def __len__(self) -> int:
+        return len(self.trajectory)
+
+    # --- poses ---------------------------------------------------------------------------
+
+    def body_pose(self, i: int) -> np.ndarray:
+        return self.trajectory.body_pose(i)
+
+    def camera_pose(self, i: int) -> np.ndarray:
+        """4x4 world-from-camera (camera x right, y down, z forward)."""
+        return self.body_pose(i) @ self.body_from_camera
+
+    def lidar_pose(self, i: int) -> np.ndarray:
+        return self.body_pose(i) @ self.body_from_lidar
+
+    def positions(self) -> np.ndarray:
+        return np.stack([self.trajectory.x, self.trajectory.y], axis=1)
+
+    # --- sensors -------------------------------------------------------------------------
+
+    def lighting(self, i: int) -> Lighting:
+        a = self.config.appearance_change
+        t = float(self.trajectory.t[i])
+        phase = rng_for(self.config.seed, 40).uniform(0, 2 * np.pi, 3)
+        return Lighting(gain=1.0 + 0.3 * a * np.sin(2 * np.pi * t / 240 + phase[0]),
+                        offset=15.0 * a * np.sin(2 * np.pi * t / 170 + phase[1]),
+                        sun_azimuth=0.8 + a * 2 * np.pi * t / 600,
+                        noise=2.0 + 3.0 * a * (0.5 + 0.5 * np.sin(2 * np.pi * t / 97 + phase[2])))
+
+    def image(self, i: int, color: bool = False) -> CameraImage:
+        tr = self.trajectory
+        return render(self.world, self.bank, self.camera, float(tr.x[i]), float(tr.y[i]), float(tr.yaw[i]),
+                      self.lighting(i), rng_for(self.config.seed, 30, i), color=color)
+
+    def scan(self, i: int) -> Scan:
+        origin = self.lidar_pose(i)[:2, 3]
+        return scan(self.world, self.lidar, float(origin[0]), float(origin[1]), float(self.trajectory.yaw[i]),
+                    rng_for(self.config.seed, 31, i))
+
+    def __getitem__(self, i: int) -> Frame:
+        if not -len(self) <= i < len(self):
+            raise IndexError(i)
+        i = i % len(self)
+        im = self.image(i)
+        return Frame(index=i, image=im.gray, name=f"{i:06d}.png", timestamp=float(self.trajectory.t[i]),
+                     labels=im.labels)

@@ -1,0 +1,65 @@
+"""Torch set-up shared by the learned descriptors: device, thread count, and image batches as tensors."""
+
+from __future__ import annotations
+
+import os
+from typing import Sequence
+
+import numpy as np
+
+from loopclosure.errors import InputError, PluginError
+from loopclosure.types import Frame
+
+# ImageNet statistics, RGB order, for the pretrained backbone
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+
+
+def torch_device(device: str | None = None):
+    """The requested torch device, or CUDA when present, else the CPU; threads capped for a shared machine."""
+    import torch
+
+    threads = int(os.environ.get("LOOPCLOSURE_TORCH_THREADS", "0")) or min(4, os.cpu_count() or 1)
+    if torch.get_num_threads() != threads:
+        torch.set_num_threads(threads)
+    if device:
+        try:
+            return torch.device(device)
+        except RuntimeError as exc:
+            raise PluginError(f"unknown torch device {device!r}: {exc}") from None
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def check_image(frame: Frame) -> np.ndarray:
+    """The frame's image if it is a non-empty uint8 grey or BGR image, else an InputError naming the frame."""
+    image = frame.image
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim not in (2, 3) or image.size == 0 \
+            or (image.ndim == 3 and image.shape[2] != 3):
+        what = f"{getattr(image, 'dtype', type(image).__name__)} {getattr(image, 'shape', '')}"
+        raise InputError(f"frame {frame.name or frame.index}: expected a uint8 grey or BGR image, got {what}")
+    return image
+
+
+def rgb_resized(frame: Frame, width: int, height: int) -> np.ndarray:
+    """The frame as an RGB uint8 array of the given size (grey images are repeated to three channels)."""
+    import cv2
+
+    image = check_image(frame)
+    h, w = image.shape[:2]
+    interp = cv2.INTER_AREA if (w > width or h > height) else cv2.INTER_LINEAR
+    if (w, h) != (width, height):
+        image = cv2.resize(image, (width, height), interpolation=interp)
+    if image.ndim == 2:
+        return np.repeat(image[:, :, None], 3, axis=2)
+    return image[:, :, ::-1]
+
+
+def batch_tensor(frames: Sequence[Frame], width: int, height: int, mean: np.ndarray | None = None,
+                 std: np.ndarray | None = None):
+    """An N x 3 x H x W float tensor in [0, 1], or standardised by ``mean``/``std`` when given."""
+    import torch
+
+    array = np.stack([rgb_resized(f, width, height) for f in frames]).astype(np.float32) * (1.0 / 255.0)
+    if mean is not None:
+        array = (array - mean) / std
+    return torch.from_numpy(np.ascontiguousarray(array.transpose(0, 3, 1, 2)))

@@ -1,0 +1,158 @@
+import numpy as np
+import pytest
+
+from loopclosure import Frame, LoopDetector, hookimpl, plugins
+from loopclosure.config import load_config
+from loopclosure.detector import resolve_recent_window
+from loopclosure.errors import PluginError
+
+from conftest import textured_image
+
+
+def panorama_sequence(n_out: int = 40, step: int = 24, seed: int = 1):
+    """A camera sliding along a textured wall and then back over its first half: a loop every frame back."""
+    import cv2
+
+    wall = np.hstack([textured_image(seed + k, (240, 320)) for k in range(n_out * step // 320 + 2)])
+    rng = np.random.default_rng(seed)
+    xs = [k * step for k in range(n_out)]
+    back = [x + 5 for x in xs[: n_out // 2]]  # revisit with a small offset
+    frames = []
+    for x in xs + back:
+        crop = wall[:, x:x + 320].astype(np.int16)
+        if len(frames) >= n_out:  # another traversal: other exposure and sensor noise
+            crop = crop * 0.85 + 20 + rng.normal(0, 3, crop.shape)
+        frames.append(cv2.GaussianBlur(np.clip(crop, 0, 255).astype(np.uint8), (3, 3), 0))
+    return frames, xs + back
+
+
+def is_true_loop(positions, q: int, m: int) -> bool:
+    """Two views that share at least a 40-pixel strip of the (planar) wall show the same place."""
+    return abs(positions[q] - positions[m]) <= 320 - 40
+
+
+def config(**detector):
+    return load_config(None, [f"{k}={v}" for k, v in detector.items()])
+
+
+def test_detects_the_revisits_and_nothing_else():
+    frames, positions = panorama_sequence()
+    det = LoopDetector(config(recent_window=10, t_inliers=30))
+    results = [det.process(img) for img in frames]
+    loops = {r.index: r.loop.match for r in results if r.loop}
+    assert loops, "no loop found on an exact revisit"
+    for q, m in loops.items():
+        assert is_true_loop(positions, q, m), (q, m)
+    revisits = range(40, len(frames))
+    assert sum(q in loops for q in revisits) >= 0.6 * len(revisits)
+    hit = results[next(iter(loops))]
+    assert hit.loop.inliers >= 30 and hit.loop.query_points.shape == hit.loop.match_points.shape
+    assert set(hit.timings_ms) == {"descriptor", "features", "proposals", "search", "filter", "verification", "update"}
+
+
+def test_loop_moves_the_active_location_and_links_it():
+    frames, positions = panorama_sequence()
+    det = LoopDetector(config(recent_window=10, t_inliers=30))
+    results = [det.process(img) for img in frames]
+    first = next(r for r in results if r.loop)
+    matched_location = det.map.image_location[det.frame_ids.index(first.loop.match)]
+    assert first.location == matched_location
+    previous = results[first.index - 1].location
+    assert previous == matched_location or matched_location in det.map.links[previous]
+
+
+def test_recent_images_are_never_candidates():
+    frames, _ = panorama_sequence()
+    det = LoopDetector(config(recent_window=1000))
+    assert not any(det.process(img).loop for img in frames)
+
+
+def test_flat_mode_uses_one_location():
+    frames, positions = panorama_sequence(n_out=20)
+    det = LoopDetector(config(recent_window=10, t_inliers=30, flat=True))
+    results = [det.process(img) for img in frames]
+    assert len(det.map) == 1 and {r.location for r in results} == {0}
+    assert any(r.loop for r in results)
+
+
+def test_new_location_when_the_descriptor_moves_away():
+    frames, _ = panorama_sequence()
+    det = LoopDetector(config(t_nn=1e-9))
+    for img in frames[:5]:
+        det.process(img)
+    assert len(det.map) == 5
+    det = LoopDetector(config(t_nn=10.0))
+    for img in frames[:5]:
+        det.process(img)
+    assert len(det.map) == 1
+
+
+def test_full_location_opens_a_new_one():
+    frames, _ = panorama_sequence()
+    det = LoopDetector(config(t_nn=10.0, max_location_images=3))
+    for img in frames[:7]:
+        det.process(img)
+    assert [len(loc.images) for loc in det.map.locations] == [3, 3, 1]
+
+
+def test_blank_frame_is_skipped_and_leaves_the_state_alone():
+    frames, _ = panorama_sequence(n_out=6)
+    det = LoopDetector(config())
+    for img in frames[:4]:
+        det.process(img)
+    belief, n_loc = det.filter.belief.copy(), len(det.map)
+    r = det.process(np.zeros((240, 320), np.uint8))
+    assert r.skipped == "no keypoints" and r.location is None
+    assert np.array_equal(det.filter.belief, belief) and len(det.map) == n_loc and len(det) == 4
+
+
+class BrokenDescriptor:
+    name = "broken"
+    metric = "euclidean"
+    default_t_nn = 1.0
+
+    def __init__(self, mode: str) -> None:
+        self.mode = mode
+        self.dim = 8
+
+    def describe(self, frame):
+        if self.mode == "nan":
+            return np.full(8, np.nan)
+        return np.zeros(5)
+
+    def describe_batch(self, frames):
+        return np.stack([self.describe(f) for f in frames])
+
+
+class BrokenPlugin:
+    @hookimpl
+    def register_descriptors(self, register):
+        register("broken", BrokenDescriptor)
+
+
+@pytest.fixture
+def broken():
+    plugin = BrokenPlugin()
+    plugins.register(plugin)
+    yield
+    plugins.unregister(plugin)
+
+
+def test_wrong_shape_from_a_plugin_names_it(broken):
+    det = LoopDetector(load_config(None, ["descriptor.name=broken", "descriptor.options.mode=shape"]))
+    with pytest.raises(PluginError, match="descriptor plugin 'broken' returned shape"):
+        det.process(Frame(0, textured_image(0), name="a.png"))
+
+
+def test_nan_from_a_plugin_skips_the_frame(broken):
+    det = LoopDetector(load_config(None, ["descriptor.name=broken", "descriptor.options.mode=nan"]))
+    r = det.process(textured_image(0))
+    assert r.skipped and "non-finite" in r.skipped and len(det) == 0
+
+
+def test_recent_window_default():
+    assert resolve_recent_window(None, fps=10) == 200
+    assert resolve_recent_window(None, fps=30) == 300
+    assert resolve_recent_window(None, sequence_length=84) == 10
+    assert resolve_recent_window(None, sequence_length=4541) == 300
+    assert resolve_recent_window(25, fps=10) == 25

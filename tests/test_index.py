@@ -1,0 +1,55 @@
+import numpy as np
+
+from loopclosure import plugins
+
+rng = np.random.default_rng(0)
+
+
+def random_descriptors(n: int) -> np.ndarray:
+    return rng.integers(0, 256, (n, 32), dtype=np.uint8)
+
+
+def flip_bits(d: np.ndarray, bits: int) -> np.ndarray:
+    """Each descriptor with ``bits`` random bits flipped: the same corner seen again."""
+    out = np.unpackbits(d, axis=1)
+    for row in out:
+        row[rng.choice(256, bits, replace=False)] ^= 1
+    return np.packbits(out, axis=1)
+
+
+def test_index_votes_for_the_image_that_holds_the_descriptors():
+    index = plugins.create("index", "obindex")
+    images = {i: random_descriptors(300) for i in range(5)}
+    for i, d in images.items():
+        index.add(i, d)
+    assert len(index) == 5
+    scores = index.search(flip_bits(images[3], 8), ratio=0.8)
+    assert max(scores, key=scores.get) == 3
+    assert scores[3] > 5 * max((s for i, s in scores.items() if i != 3), default=0.0)
+
+
+def test_near_duplicates_merge_into_one_word_and_still_pass_the_ratio_test():
+    index = plugins.create("index", "obindex", merge_distance=40)
+    base = random_descriptors(200)
+    index.add(0, base)
+    index.add(1, flip_bits(base, 6))  # the next frame sees the same corners
+    index.add(2, random_descriptors(200))
+    assert index.words == 400  # image 1 merged into image 0's words
+    scores = index.search(flip_bits(base, 10), ratio=0.8)
+    assert scores[0] > 0 and scores[1] > 0
+    assert scores.get(2, 0.0) < 0.1 * scores[0]
+
+
+def test_empty_index_and_empty_query():
+    index = plugins.create("index", "obindex")
+    assert index.search(random_descriptors(10), 0.8) == {}
+    index.add(7, random_descriptors(10))
+    assert index.search(np.zeros((0, 32), np.uint8), 0.8) == {}
+
+
+def test_bruteforce_matcher_ratio_test():
+    matcher = plugins.create("matcher", "bruteforce")
+    train = random_descriptors(100)
+    pairs = matcher.match(flip_bits(train[:50], 5), train, ratio=0.8)
+    assert len(pairs) >= 48
+    assert np.all(pairs[:, 0] == pairs[:, 1])
