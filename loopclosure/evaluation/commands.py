@@ -1,0 +1,158 @@
+"""``loopclosure eval``, ``sweep``, ``analyze`` and ``time-descriptors``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command("eval")(eval_command)
+    app.command("sweep")(sweep_command)
+    app.command("analyze")(analyze_command)
+    app.command("time-descriptors")(time_descriptors_command)
+
+
+def eval_command(
+    run_dir: Path = typer.Argument(..., help="a run folder, or any folder holding an HTMap-format loops.txt"),
+    gt: str = typer.Option(..., "--gt", help="ground truth: .mat/.csv/.bmp/.txt file, poses:FILE?..., NAME:PATH?..."),
+    margin: int = typer.Option(10, "--margin", "-m", help="frames of tolerance around a match (50 for St Lucia)"),
+    htmap_window: bool = typer.Option(False, help="PR.m's window, one frame wider above the match"),
+) -> None:
+    """Score a run against a ground truth; print and write RUN_DIR/eval.json."""
+    from ..cli import console
+    from ..io import atomic_write_text
+    from .groundtruth import load_ground_truth
+    from .runs import evaluate_run, read_run
+
+    record = read_run(run_dir)
+    with console().status("loading ground truth"):
+        truth = load_ground_truth(gt)
+    result = evaluate_run(record, truth, margin, htmap_window)
+    result["settings"] = {"gt": gt, "margin": margin, "htmap_window": htmap_window}
+    atomic_write_text(Path(run_dir) / "eval.json", json.dumps(result, indent=2) + "\n")
+    shown = {k: v for k, v in result.items() if k not in ("pr_curve", "runtime", "settings")}
+    if "runtime" in result:
+        shown["per_frame_mean_ms"] = result["runtime"]["per_frame_mean_ms"]
+    typer.echo(json.dumps(shown, indent=2))
+
+
+def sweep_command(
+    source: str = typer.Argument(..., help="a folder of images or NAME:PATH?options"),
+    gt: str = typer.Option(..., "--gt", help="ground truth of SOURCE (same frames)"),
+    descriptor: List[str] = typer.Option(..., "--descriptor", "-d", help="descriptor, repeatable; options as NAME?k=v"),
+    param: Optional[List[str]] = typer.Option(None, "--param", "-p",
+                                              help="KEY=LIST | START:STOP:COUNT | auto:COUNT (t_nn), repeatable"),
+    out: Path = typer.Option(..., "--out", "-o", help="sweep folder: one run folder per grid point, results.csv, plots"),
+    jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="runs in parallel (local processes)"),
+    margin: int = typer.Option(10, "--margin", "-m"),
+    locations: str = typer.Option("10:250", help="LO:HI locations that t_nn=auto aims to span"),
+    oracle: bool = typer.Option(False, help="also run each point with the ground-truth location proposals"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="base configuration (YAML/JSON)"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", help="base configuration override key=value"),
+) -> None:
+    """Run a grid of descriptors x parameters; write results.csv, PNG plots and index.html."""
+    import yaml
+
+    from ..cli import build_config, console, progress_bar
+    from ..errors import ConfigError
+    from ..io import atomic_write_text
+    from .grid import AutoRange, GridPoint, expand_grid, parse_param
+    from .sweep import run_points, write_report
+
+    base = json.loads(build_config(config, None, None, set_).model_dump_json())
+    params = dict(parse_param(p) for p in (param or []))
+    lo, _, hi = locations.partition(":")
+    try:
+        bounds = (int(lo), int(hi))
+    except ValueError:
+        raise ConfigError(f"--locations expects LO:HI, got {locations!r}") from None
+    points: list[GridPoint] = []
+    for d in descriptor:
+        fixed = {k: v for k, v in params.items() if not isinstance(v, AutoRange)}
+        if isinstance(params.get("t_nn"), AutoRange):
+            with console().status(f"choosing t_nn bounds for {d}"):
+                fixed["t_nn"] = _auto_t_nn(source, d, params["t_nn"].count, bounds, base)
+            console().print(f"{d}: t_nn = {', '.join(f'{v:.4g}' for v in fixed['t_nn'])}")
+        points += expand_grid([d], fixed, oracle)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "sweep.yaml", yaml.safe_dump({
+        "source": source, "gt": gt, "descriptors": list(descriptor), "params": list(param or []),
+        "grid": [p.as_dict() for p in points], "margin": margin, "jobs": jobs, "locations": locations,
+        "oracle": oracle, "base_config": base}, sort_keys=False))
+    with progress_bar("sweep") as bar:
+        task = bar.add_task("runs", total=len(points), info="")
+
+        def done(row: dict) -> None:
+            bar.advance(task)
+            bar.update(task, info=f"{row['label']} t_nn={row['t_nn']:.3g}: R@100P={row['recall_at_100_precision']:.3f}")
+
+        rows = run_points(points, source, gt, out, jobs, margin, base, on_done=done)
+    write_report(rows, out, title=f"{source}")
+    console().print(f"{len(rows)} runs -> {out / 'results.csv'}, {out / 'index.html'}")
+
+
+def _auto_t_nn(source: str, descriptor: str, count: int, bounds: tuple[int, int], base: dict) -> list[float]:
+    import numpy as np
+
+    from .. import plugins
+    from ..datasets import open_source
+    from .grid import auto_t_nn, descriptor_choice
+
+    name, options = descriptor_choice(descriptor)
+    plugin = plugins.create("descriptor", name, **options)
+    frames = open_source(source)
+    batch = 32
+    g = np.vstack([plugin.describe_batch([frames[k] for k in range(s, min(s + batch, len(frames)))])
+                   for s in range(0, len(frames), batch)])
+    return auto_t_nn(g, plugin.metric, count, bounds[0], bounds[1], base["detector"]["location_update"])
+
+
+def analyze_command(
+    run_dir: Path = typer.Argument(..., help="a run folder written by `loopclosure run`"),
+    gt: Optional[str] = typer.Option(None, "--gt", help="ground truth, for FPLC and distinctiveness"),
+    source: Optional[str] = typer.Option(None, help="the run's images (default: the source in summary.json)"),
+    fps: Optional[float] = typer.Option(None, help="frame rate for t_ci [default: the source's, else 10]"),
+    speed: float = typer.Option(10.0, help="platform speed in m/s, for t_ci"),
+    extent: float = typer.Option(5.0, help="metres a location should cover, for t_ci"),
+    t_ci: Optional[int] = typer.Option(None, "--t-ci", help="set t_ci directly"),
+    max_images: int = typer.Option(400, help="images in the distance matrix and t-SNE (evenly subsampled)"),
+) -> None:
+    """Continuity/distinctiveness report and plots (images per location, distance matrix, t-SNE)."""
+    from ..cli import console
+    from ..io import atomic_write_text
+    from .analysis import ContinuitySettings
+    from .report import analyze_run
+
+    settings = ContinuitySettings(fps=fps or 10.0, speed=speed, extent=extent, t_ci=t_ci)
+    report = analyze_run(run_dir, gt, source, settings, max_images, fps_given=fps is not None,
+                         status=lambda text: console().print(text))
+    atomic_write_text(Path(run_dir) / "analysis.json", json.dumps(report, indent=2) + "\n")
+    typer.echo(json.dumps({k: v for k, v in report.items() if k != "plots"}, indent=2))
+    console().print(f"plots -> {Path(run_dir) / 'analysis' / 'index.html'}")
+
+
+def time_descriptors_command(
+    source: str = typer.Argument(..., help="images; the first one is described"),
+    repeats: int = typer.Option(5, min=1),
+    batch: int = typer.Option(8, min=1),
+    descriptor: Optional[List[str]] = typer.Option(None, "--descriptor", "-d", help="only these (default: all)"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="write the JSON here too"),
+) -> None:
+    """Descriptor compute time per image, single and batched, for every installed global descriptor."""
+    from ..cli import console
+    from ..datasets import open_source
+    from ..io import atomic_write_text
+    from .timing import time_all_descriptors
+
+    frame = open_source(source)[0]
+    with console().status("timing descriptors"):
+        rows = time_all_descriptors(frame, repeats, batch, list(descriptor) if descriptor else None)
+    text = json.dumps({"source": source, "image": frame.name, "shape": list(frame.image.shape), "descriptors": rows},
+                      indent=2)
+    if out:
+        atomic_write_text(out, text + "\n")
+    typer.echo(text)
