@@ -61,13 +61,25 @@ def run(
     set_: Optional[List[str]] = typer.Option(None, "--set", help="override a key, e.g. --set t_nn=0.3"),
     flat: bool = typer.Option(False, "--flat", help="search every past image, without locations (a baseline)"),
     strict: bool = typer.Option(False, help="stop at an unreadable image instead of skipping it"),
+    checkpoint_every: int = typer.Option(0, min=0, help="save the whole state to OUT/map.lcmap every N frames"),
+    resume: bool = typer.Option(False, "--resume", help="continue from OUT/map.lcmap after an interruption"),
+    prior_map: Optional[Path] = typer.Option(None, "--map", help="start from a saved map: SOURCE is a new session"),
+    save_map: bool = typer.Option(False, "--save-map", help="write OUT/map.lcmap at the end"),
 ) -> None:
     """Detect loop closures in an image sequence; write loops.txt, img2loc.txt and summary.json."""
     from .datasets import open_source
-    from .runner import run as run_sequence, write_run
+    from .errors import InputError
+    from .runner import MAP_FILE, run as run_sequence, write_run
 
     cfg = build_config(config, descriptor, features, (set_ or []) + (["flat=true"] if flat else []))
     frames = open_source(source)
+    checkpoint = out / MAP_FILE if (checkpoint_every or resume or save_map) else None
+    if resume and not (checkpoint and checkpoint.exists()):
+        console().print(f"no checkpoint in {out}: starting from the first frame")
+    if prior_map is not None and resume and checkpoint.exists():
+        prior_map = None  # the checkpoint already holds the prior map and this session's progress
+    if prior_map is not None and checkpoint is not None and prior_map.resolve() == checkpoint.resolve():
+        raise InputError(f"--map {prior_map} is the file this run writes; copy it or choose another --out")
     with progress_bar("detecting") as bar:
         task = bar.add_task("frames", total=len(frames), info="")
 
@@ -79,7 +91,8 @@ def run(
                 console().print(f"[yellow]skipped frame {result.index}: {result.skipped}")
 
         on_frame.loops = 0
-        result = run_sequence(frames, cfg, on_frame=on_frame, strict=strict)
+        result = run_sequence(frames, cfg, on_frame=on_frame, strict=strict, prior_map=prior_map,
+                              checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
     summary = write_run(result, cfg, out, extra={"source": source})
     console().print(
         f"{summary['frames']} frames, {summary['locations']} locations, {summary['loops']} loops, "

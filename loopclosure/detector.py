@@ -86,6 +86,7 @@ class LoopDetector:
         self.image_features: list[Features] = []
         self.image_descriptors: list[np.ndarray] = []
         self._next_index = 0
+        self.session_start = 0  # first image of the current session; earlier sessions are never "recent"
 
     def _new_index(self) -> BinaryIndex:
         return plugins.create("index", self._index_spec.name, **self.config.index.options)
@@ -103,14 +104,23 @@ class LoopDetector:
         timings: dict[str, float] = {}
         with _timed(timings, "descriptor"):
             frame.image = to_uint8(np.asarray(frame.image))
-            g = _check_descriptor(self.descriptor.describe(frame), self.descriptor, frame)
+            try:
+                raw = self.descriptor.describe(frame)
+            except Exception as exc:  # one bad frame must not end a long run: skip it, say why
+                return self._skip(frame, f"descriptor plugin {self.descriptor.name!r} failed: "
+                                  f"{type(exc).__name__}: {exc}", timings)
+            g = _check_descriptor(raw, self.descriptor, frame)
         if not np.all(np.isfinite(g)):
-            return FrameResult(frame.index, None, skipped=f"descriptor plugin {self.descriptor.name!r} returned "
-                               "non-finite values", timings_ms=timings)
+            return self._skip(frame, f"descriptor plugin {self.descriptor.name!r} returned non-finite values", timings)
         with _timed(timings, "features"):
-            feats = _check_features(self.features.extract(to_gray(frame.image)), self.features, frame)
+            try:
+                raw_feats = self.features.extract(to_gray(frame.image))
+            except Exception as exc:
+                return self._skip(frame, f"features plugin {self.features.name!r} failed: "
+                                  f"{type(exc).__name__}: {exc}", timings)
+            feats = _check_features(raw_feats, self.features, frame)
         if len(feats) == 0:
-            return FrameResult(frame.index, None, skipped="no keypoints", timings_ms=timings)
+            return self._skip(frame, "no keypoints", timings)
 
         saved_belief = self.filter.belief.copy()
         try:
@@ -120,6 +130,17 @@ class LoopDetector:
             raise
         result.timings_ms = timings
         return result
+
+    @staticmethod
+    def _skip(frame: Frame, reason: str, timings: dict[str, float]) -> FrameResult:
+        return FrameResult(frame.index, None, skipped=reason, timings_ms=timings)
+
+    def start_session(self) -> None:
+        """Begin a new session on the current map: its images may close loops with every earlier session's."""
+        self.session_start = len(self.frame_ids)
+        self.active = None
+        if len(self.filter):  # where the last session ended says nothing about where this one starts
+            self.filter.belief = np.full(len(self.filter), 1.0 / len(self.filter))
 
     def _detect(self, frame: Frame, g: np.ndarray, feats: Features, timings: dict[str, float]) -> FrameResult:
         p = self.params
@@ -161,12 +182,14 @@ class LoopDetector:
         """Scores of the old-enough images of the proposed locations (others keep the filter's prior)."""
         newest_allowed = frame_index - self.recent_window
         scores: dict[int, float] = {}
+        earlier_session = self.session_start
         for loc_id in proposals:
             loc = self.map.locations[loc_id]
-            if self.frame_ids[loc.images[0]] > newest_allowed:
+            first = loc.images[0]
+            if first >= earlier_session and self.frame_ids[first] > newest_allowed:
                 continue  # every image of this location is too recent
             for image, s in loc.index.search(feats.descriptors, self.params.ratio).items():
-                if self.frame_ids[image] <= newest_allowed:
+                if image < earlier_session or self.frame_ids[image] <= newest_allowed:
                     scores[image] = s
         return scores
 

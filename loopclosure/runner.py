@@ -1,4 +1,4 @@
-"""The batch runner: a source through the detector, and the run folder it writes."""
+"""The batch runner: a source through the detector, with checkpoints, resume and sessions on a saved map."""
 
 from __future__ import annotations
 
@@ -14,14 +14,15 @@ from .config import Config, write_config
 from .detector import STAGES, LoopDetector
 from .errors import InputError
 from .io import atomic_write_text, format_loops
-from .types import Frame, FrameResult
+from .types import Frame, FrameResult, LoopClosure
 
 FrameCallback = Callable[[int, int, FrameResult], None]  # (done, total, result)
+MAP_FILE = "map.lcmap"
 
 
 @dataclass
 class RunResult:
-    """Per-frame results of a whole sequence, and what the run folder holds."""
+    """Per-frame results of a whole sequence (earlier sessions included), and what the run folder holds."""
 
     frames: list[FrameResult]
     names: list[str]
@@ -30,27 +31,31 @@ class RunResult:
     recent_window: int
     t_nn: float
     skipped: list[dict] = field(default_factory=list)
+    session_start: int = 0  # index of the first frame of this session (0 without a prior map)
 
     def loops(self) -> list[list[int]]:
         return [[r.loop.match] if r.loop else [] for r in self.frames]
 
     def summary(self) -> dict:
-        per_frame = np.array([sum(r.timings_ms.values()) for r in self.frames if not r.skipped] or [0.0])
-        stages = {
-            stage: _stats([r.timings_ms.get(stage, 0.0) for r in self.frames if not r.skipped]) for stage in STAGES
-        }
-        return {
+        own = [r for r in self.frames[self.session_start:] if not r.skipped]
+        per_frame = [sum(r.timings_ms.values()) for r in own]
+        summary = {
             "frames": len(self.frames),
             "locations": self.locations,
             "loops": sum(1 for r in self.frames if r.loop),
             "runtime_s": round(self.runtime_s, 4),
-            "per_frame_ms": _stats(per_frame.tolist()),
-            "stage_ms": stages,
-            "locations_searched_per_frame": float(np.mean([len(r.candidate_locations) for r in self.frames] or [0])),
+            "per_frame_ms": _stats(per_frame),
+            "stage_ms": {stage: _stats([r.timings_ms.get(stage, 0.0) for r in own]) for stage in STAGES},
+            "locations_searched_per_frame": float(np.mean([len(r.candidate_locations) for r in own] or [0])),
             "recent_window": self.recent_window,
             "t_nn": self.t_nn,
             "skipped": self.skipped,
         }
+        if self.session_start:
+            summary["session_start"] = self.session_start
+            summary["cross_session_loops"] = sum(
+                1 for r in self.frames[self.session_start:] if r.loop and r.loop.match < self.session_start)
+        return summary
 
 
 def _stats(values: Sequence[float]) -> dict[str, float]:
@@ -61,34 +66,97 @@ def _stats(values: Sequence[float]) -> dict[str, float]:
             "max": round(float(a.max()), 3), "mean": round(float(a.mean()), 3)}
 
 
+def record_of(result: FrameResult, name: str) -> dict:
+    """A frame's result as plain JSON data (a line of frames.jsonl)."""
+    record = {k: v for k, v in asdict(result).items() if k != "loop"}
+    record["name"] = name
+    record["loop"] = None if result.loop is None else {
+        "match": result.loop.match, "inliers": result.loop.inliers, "score": result.loop.score}
+    record["timings_ms"] = {k: round(v, 3) for k, v in result.timings_ms.items()}
+    return record
+
+
+def result_of(record: dict) -> FrameResult:
+    """The inverse of :func:`record_of` (keypoint pairs are not kept in records)."""
+    data = {k: v for k, v in record.items() if k not in ("name", "loop")}
+    loop = record.get("loop")
+    if loop:
+        empty = np.zeros((0, 2), np.float32)
+        data["loop"] = LoopClosure(record["index"], loop["match"], loop["inliers"], loop["score"], empty, empty)
+    return FrameResult(**data)
+
+
 def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCallback | None = None,
-        strict: bool = False, detector: LoopDetector | None = None) -> RunResult:
-    """Run the detector over every frame of ``source``; unreadable frames are skipped and recorded."""
+        strict: bool = False, prior_map: Path | None = None, checkpoint: Path | None = None,
+        checkpoint_every: int = 0, resume: bool = False, detector: LoopDetector | None = None) -> RunResult:
+    """Run the detector over every frame of ``source``.
+
+    Unreadable frames are skipped and recorded. With ``checkpoint``, the whole state is saved
+    there every ``checkpoint_every`` frames and at the end; ``resume`` continues from it, and
+    gives exactly the results of an uninterrupted run. ``prior_map`` starts from a saved map:
+    ``source`` is then a new session whose frames are numbered after the map's and may close
+    loops with any of its images. ``detector`` runs a detector built by the caller (e.g. with
+    an oracle proposer) instead of one built from ``config``.
+    """
+    from .persistence import load_map, save_map
+
     config = config or Config()
-    detector = detector or LoopDetector(config, fps=getattr(source, "fps", None), sequence_length=len(source))
-    results: list[FrameResult] = []
-    names: list[str] = []
-    skipped: list[dict] = []
+    options = {"fps": getattr(source, "fps", None), "sequence_length": len(source)}
+    records: list[dict] = []
+    if resume and checkpoint is not None and checkpoint.exists():
+        detector, manifest = load_map(checkpoint, config, **options)
+        _check_same_config(manifest["config"], config, checkpoint)
+        records = list(manifest["records"] or [])
+        offset, start = manifest["extra"]["source_offset"], manifest["extra"]["next"]
+    elif prior_map is not None:
+        detector, manifest = load_map(prior_map, config, **options)
+        records = list(manifest["records"] or [])
+        detector.start_session()
+        offset, start = detector._next_index, 0
+    else:
+        detector, offset, start = detector or LoopDetector(config, **options), 0, 0
+    session_start = offset
+    if len(records) < offset:  # a map saved without its run's records: pad so indices line up
+        records += [record_of(FrameResult(i, None, skipped="earlier session"), "") for i in range(len(records), offset)]
+
+    def save(next_frame: int) -> None:
+        save_map(detector, checkpoint, records=records,
+                 extra={"source_offset": offset, "next": next_frame, "frames": len(source)})
+
     t0 = time.perf_counter()
     total = len(source)
-    for i in range(total):
+    for i in range(start, total):
         try:
             frame = source[i]
         except InputError as exc:
             if strict:
                 raise
-            result = FrameResult(index=i, location=None, skipped=str(exc))
-            names.append("")
+            frame, result = None, FrameResult(index=offset + i, location=None, skipped=str(exc))
         else:
+            frame.index = offset + i
             result = detector.process(frame)
-            names.append(frame.name)
-        if result.skipped:
-            skipped.append({"index": i, "name": names[-1], "reason": result.skipped})
-        results.append(result)
+        records.append(record_of(result, frame.name if frame else ""))
         if on_frame:
             on_frame(i + 1, total, result)
-    return RunResult(results, names, len(detector.map), time.perf_counter() - t0,
-                     detector.recent_window, detector.t_nn, skipped)
+        if checkpoint is not None and checkpoint_every and (i + 1) % checkpoint_every == 0 and i + 1 < total:
+            save(i + 1)
+    if checkpoint is not None:
+        save(total)
+    results = [result_of(r) for r in records]
+    skipped = [{"index": r["index"], "name": r["name"], "reason": r["skipped"]}
+               for r in records[session_start:] if r["skipped"]]
+    return RunResult(results, [r["name"] for r in records], len(detector.map), time.perf_counter() - t0,
+                     detector.recent_window, detector.t_nn, skipped, session_start)
+
+
+def _check_same_config(saved: dict, config: Config, path: Path) -> None:
+    """Resuming with other settings would silently mix two runs; name the keys that differ."""
+    current = json.loads(config.model_dump_json())
+    differ = [f"{section}.{key}" for section in current for key in current[section]
+              if saved.get(section, {}).get(key) != current[section][key]]
+    if differ:
+        raise InputError(f"{path}: the checkpoint was made with other settings ({', '.join(differ)}); "
+                         "resume with the same configuration or start a new run folder")
 
 
 def write_run(result: RunResult, config: Config, out: Path, extra: dict | None = None) -> dict:
@@ -99,14 +167,7 @@ def write_run(result: RunResult, config: Config, out: Path, extra: dict | None =
     atomic_write_text(out / "loops.txt", format_loops(result.loops()))
     atomic_write_text(out / "img2loc.txt", "".join(
         f"{r.index}\t{-1 if r.location is None else r.location}\n" for r in result.frames))
-    lines = []
-    for r, name in zip(result.frames, result.names):
-        record = {k: v for k, v in asdict(r).items() if k != "loop"}
-        record["name"] = name
-        record["loop"] = None if r.loop is None else {"match": r.loop.match, "inliers": r.loop.inliers,
-                                                      "score": r.loop.score}
-        record["timings_ms"] = {k: round(v, 3) for k, v in r.timings_ms.items()}
-        lines.append(json.dumps(record))
+    lines = [json.dumps(record_of(r, name)) for r, name in zip(result.frames, result.names)]
     atomic_write_text(out / "frames.jsonl", "\n".join(lines) + "\n")
     summary = result.summary()
     summary.update(extra or {})

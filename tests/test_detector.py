@@ -9,7 +9,7 @@ from loopclosure.errors import PluginError
 from conftest import textured_image
 
 
-def panorama_sequence(n_out: int = 40, step: int = 24, seed: int = 1):
+def panorama_sequence(n_out: int = 40, step: int = 24, seed: int = 1, appearance_change: bool = True):
     """A camera sliding along a textured wall and then back over its first half: a loop every frame back."""
     import cv2
 
@@ -20,7 +20,7 @@ def panorama_sequence(n_out: int = 40, step: int = 24, seed: int = 1):
     frames = []
     for x in xs + back:
         crop = wall[:, x:x + 320].astype(np.int16)
-        if len(frames) >= n_out:  # another traversal: other exposure and sensor noise
+        if appearance_change and len(frames) >= n_out:  # another traversal: other exposure and sensor noise
             crop = crop * 0.85 + 20 + rng.normal(0, 3, crop.shape)
         frames.append(cv2.GaussianBlur(np.clip(crop, 0, 255).astype(np.uint8), (3, 3), 0))
     return frames, xs + back
