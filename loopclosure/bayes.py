@@ -57,7 +57,7 @@ class BayesFilter:
             spread = np.convolve(padded, self.kernel, mode="valid")
             spread += (1.0 - self.diffusion) * self.belief.sum() / n
         else:
-            spread = np.convolve(self.belief, self.kernel, mode="same")
+            spread = np.convolve(np.pad(self.belief, r), self.kernel, mode="valid")  # zero padding: mass leaks
         total = spread.sum()
         self.belief = spread / total if total > 0 else np.full(n, 1.0 / n)
 

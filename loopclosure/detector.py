@@ -133,6 +133,7 @@ class LoopDetector:
 
     @staticmethod
     def _skip(frame: Frame, reason: str, timings: dict[str, float]) -> FrameResult:
+        reason = " ".join(reason.split())  # one line, as OpenCV's multi-line messages are not
         return FrameResult(frame.index, None, skipped=reason, timings_ms=timings)
 
     def start_session(self) -> None:

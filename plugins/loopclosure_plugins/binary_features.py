@@ -8,9 +8,16 @@ from loopclosure import hookimpl
 from loopclosure.types import Features
 
 
+MIN_SIDE = 48  # ORB's 31-pixel patch plus its border: smaller images hold no describable keypoint
+
+
+def _empty() -> Features:
+    return Features(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8))
+
+
 def _features(keypoints, descriptors) -> Features:
     if descriptors is None or not keypoints:
-        return Features(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8))
+        return _empty()
     points = np.array([kp.pt for kp in keypoints], dtype=np.float32).reshape(-1, 2)
     return Features(points, np.ascontiguousarray(descriptors, dtype=np.uint8))
 
@@ -30,6 +37,8 @@ class ORB:
                                    fastThreshold=fast_threshold)
 
     def extract(self, gray: np.ndarray) -> Features:
+        if min(gray.shape[:2]) < MIN_SIDE:
+            return _empty()
         keypoints, descriptors = self._orb.detectAndCompute(gray, None)
         return _features(keypoints, descriptors)
 
@@ -63,6 +72,8 @@ class FastBinary:
         self._extractor = _descriptor_extractor(descriptor)
 
     def extract(self, gray: np.ndarray) -> Features:
+        if min(gray.shape[:2]) < MIN_SIDE:
+            return _empty()
         keypoints = self._fast.detect(gray, None)
         if len(keypoints) > self.n_keypoints:
             keypoints = sorted(keypoints, key=lambda kp: -kp.response)[: self.n_keypoints]
