@@ -114,7 +114,7 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
         detector.start_session()
         offset, start = detector._next_index, 0
     else:
-        detector, offset, start = detector or LoopDetector(config, **options), 0, 0
+        detector, offset, start = (detector if detector is not None else LoopDetector(config, **options)), 0, 0
     session_start = offset
     if len(records) < offset:  # a map saved without its run's records: pad so indices line up
         records += [record_of(FrameResult(i, None, skipped="earlier session"), "") for i in range(len(records), offset)]
