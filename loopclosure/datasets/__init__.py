@@ -24,6 +24,7 @@ BUILTIN: dict[str, str] = {
     "newcollege": "loopclosure.datasets.stereo_pairs:NewCollege",
     "stlucia": "loopclosure.datasets.stlucia:StLucia",
     "nordland": "loopclosure.datasets.nordland:Nordland",
+    "sim": "loopclosure.sim.source:open_sim",
 }
 
 

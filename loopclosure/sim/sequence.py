@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..types import Frame
+from .groundtruth import LoopCriterion, loops_from_poses
 from .lidar import Lidar, Scan, scan
 from .noise import rng_for
 from .render import Camera, CameraImage, Lighting, TextureBank, render
@@ -87,6 +88,17 @@ class SimSequence:
 
     def positions(self) -> np.ndarray:
         return np.stack([self.trajectory.x, self.trajectory.y], axis=1)
+
+    def ground_truth_loops(self, criterion: LoopCriterion = LoopCriterion()) -> list[list[int]]:
+        tr = self.trajectory
+        return loops_from_poses(self.positions(), tr.yaw, tr.t, criterion)
+
+    def ground_truth(self, radius: float = 5.0, max_angle: float = 30.0, exclude_s: float = 20.0):
+        """The true loops as an evaluation ``GroundTruth`` (see ``groundtruth.LoopCriterion``)."""
+        from ..evaluation.groundtruth import GroundTruth
+
+        rows = self.ground_truth_loops(LoopCriterion(radius, max_angle, exclude_s))
+        return GroundTruth.from_rows(rows, n=len(self), source=f"{self.name} poses")
 
     # --- sensors -------------------------------------------------------------------------
 

@@ -1,0 +1,77 @@
+"""The ``sim`` and ``demo`` commands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+from ..errors import InputError
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    w, sep, h = text.lower().partition("x")
+    try:
+        size = (int(w), int(h))
+    except ValueError:
+        size = (0, 0)
+    if not sep or not (16 <= size[0] <= 4096 and 16 <= size[1] <= 4096):
+        raise InputError(f"--size expects WIDTHxHEIGHT between 16 and 4096, e.g. 640x480, got {text!r}")
+    return size
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def sim(
+        out: Path = typer.Option(..., "--out", "-o", help="folder to write (KITTI odometry layout)"),
+        frames: int = typer.Option(600, "--frames", "-n", min=1, help="number of frames (10 Hz)"),
+        seed: int = typer.Option(0, "--seed", help="world and drive seed: the same seed gives the same bytes"),
+        size: str = typer.Option("640x480", "--size", help="camera image size WIDTHxHEIGHT"),
+        appearance: float = typer.Option(1.0, "--appearance-change", min=0.0, max=1.0,
+                                         help="0: constant light; 1: exposure, sun and noise drift over minutes"),
+        color: bool = typer.Option(True, "--color/--no-color", help="also write the colour camera (image_2)"),
+        lidar: bool = typer.Option(True, "--lidar/--no-lidar", help="also write LiDAR scans (velodyne)"),
+        workers: int = typer.Option(1, "--workers", "-j", min=1, help="processes rendering frames"),
+    ) -> None:
+        """Generate a synthetic drive: camera, labels, LiDAR, poses and ground-truth loops."""
+        from ..cli import console, progress_bar
+        from .sequence import SimConfig, SimSequence
+        from .writer import write_sequence
+
+        width, height = parse_size(size)
+        seq = SimSequence(SimConfig(frames=frames, seed=seed, width=width, height=height, appearance_change=appearance))
+        with progress_bar("generating") as bar:
+            task = bar.add_task("frames", total=frames, info="")
+            root = write_sequence(seq, out, color=color, lidar=lidar, workers=workers,
+                                  on_progress=lambda done, total: bar.update(task, completed=done))
+        console().print(f"{frames} frames -> {root} (ground truth in {Path(out) / 'groundtruth'})")
+
+    @app.command()
+    def demo(
+        out: Path = typer.Option(..., "--out", "-o", help="run folder to write"),
+        frames: Optional[int] = typer.Option(None, "--frames", "-n", min=50, help="frames to generate [default: 700]"),
+        seed: Optional[int] = typer.Option(None, "--seed", help="world seed [default: the demo's]"),
+        size: str = typer.Option("640x480", "--size", help="camera image size WIDTHxHEIGHT"),
+        set_: Optional[List[str]] = typer.Option(None, "--set", help="override a detector key, e.g. --set t_inliers=60"),
+    ) -> None:
+        """Generate a small town, detect its loops and score them: writes summary.json and trajectory.png."""
+        from ..cli import build_config, console, progress_bar
+        from . import demo as demo_module
+
+        width, height = parse_size(size)
+        cfg = build_config(None, None, None, set_)
+        n = frames or demo_module.DEMO_FRAMES
+        with progress_bar("demo") as bar:
+            task = bar.add_task("frames", total=n, info="")
+
+            def on_frame(done, total, result):
+                on_frame.loops += bool(result.loop)
+                bar.update(task, completed=done, info=f"loops {on_frame.loops}")
+
+            on_frame.loops = 0
+            summary = demo_module.run_demo(out, frames=n, seed=demo_module.DEMO_SEED if seed is None else seed,
+                                           width=width, height=height, config=cfg, on_frame=on_frame)
+        precision = "n/a" if summary["precision"] is None else f"{summary['precision']:.3f}"
+        console().print(f"{summary['frames']} frames, {summary['loops']} loops: precision {precision}, "
+                        f"recall {summary['recall']:.3f}, {summary['demo_runtime_s']:.0f} s -> {out}")

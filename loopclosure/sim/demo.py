@@ -1,0 +1,104 @@
+"""``loopclosure demo``: generate a small drive, detect its loops, score them against the ground truth.
+
+The demo is a list of steps run in order on one :class:`DemoContext`; each step returns the
+keys it adds to ``summary.json``. Other subsystems extend the demo by adding a step
+(``run_demo(..., steps=DEFAULT_STEPS + [my_step])``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+from ..config import Config
+from ..io import atomic_write_text
+from . import groundtruth as gt
+from .sequence import SimConfig, SimSequence
+from .trajectory import DriveParams
+from .world import WorldParams
+
+# A compact town: laps around its blocks take 25-35 s, so revisits come soon after the
+# detector's 20 s window of recent frames.
+DEMO_WORLD = WorldParams(blocks_x=3, blocks_y=3, block_min=30.0, block_max=45.0)
+DEMO_DRIVE = DriveParams(repeat_probability=0.6, transfer_probability=0.2)
+DEMO_FRAMES = 700
+DEMO_SEED = 1
+MARGIN = 0  # the ground truth comes from exact poses: no tolerance around it
+
+
+@dataclass
+class DemoContext:
+    out: Path
+    sequence: SimSequence
+    config: Config
+    criterion: gt.LoopCriterion
+    ground_truth: list[list[int]] = field(default_factory=list)
+    run: object | None = None  # runner.RunResult once the detector has run
+    summary: dict = field(default_factory=dict)
+    on_frame: Callable | None = None
+
+
+DemoStep = Callable[[DemoContext], dict]
+
+
+def detect_step(ctx: DemoContext) -> dict:
+    """Run the detector over the generated frames (rendered as they are needed)."""
+    from ..runner import run
+
+    ctx.run = run(ctx.sequence, ctx.config, on_frame=ctx.on_frame)
+    return {}
+
+
+def score_step(ctx: DemoContext) -> dict:
+    """Precision and recall of the detected loops against the pose ground truth."""
+    from ..evaluation.groundtruth import GroundTruth
+    from ..evaluation.metrics import evaluate_loops
+
+    truth = GroundTruth.from_rows(ctx.ground_truth, n=len(ctx.sequence), source="simulated poses")
+    counts = evaluate_loops(ctx.run.loops(), truth, margin=MARGIN)
+    return {"precision": counts.precision, "recall": counts.recall, "tp": counts.tp, "fp": counts.fp,
+            "fn": counts.fn, "tn": counts.tn, "margin": MARGIN, "ground_truth_queries": counts.tp + counts.fn}
+
+
+def plot_step(ctx: DemoContext) -> dict:
+    from .plot import plot_trajectory
+
+    truth = [set(row) for row in ctx.ground_truth]
+    loops = [(r.index, r.loop.match, r.loop.match in truth[r.index]) for r in ctx.run.frames if r.loop]
+    tr = ctx.sequence.trajectory
+    plot_trajectory(ctx.sequence.positions(), tr.t, [r.location for r in ctx.run.frames], loops,
+                    ctx.out / "trajectory.png")
+    return {"plot": "trajectory.png"}
+
+
+DEFAULT_STEPS: list[DemoStep] = [detect_step, score_step, plot_step]
+
+
+def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width: int = 640, height: int = 480,
+             config: Config | None = None, steps: Sequence[DemoStep] = DEFAULT_STEPS,
+             on_frame: Callable | None = None) -> dict:
+    """Generate the demo drive, run ``steps`` (detect, score, plot), write the run folder into ``out``."""
+    from ..runner import write_run
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    sim = SimConfig(frames=frames, seed=seed, width=width, height=height, world=DEMO_WORLD, drive=DEMO_DRIVE)
+    ctx = DemoContext(out=out, sequence=SimSequence(sim), config=config or Config(), criterion=gt.LoopCriterion(),
+                      on_frame=on_frame)
+    tr = ctx.sequence.trajectory
+    ctx.ground_truth = gt.loops_from_poses(ctx.sequence.positions(), tr.yaw, tr.t, ctx.criterion)
+    names = [f"{i:06d}.png" for i in range(frames)]
+    atomic_write_text(out / "groundtruth" / "loops.txt", gt.format_htmap(ctx.ground_truth))
+    atomic_write_text(out / "groundtruth" / "loops.csv", gt.format_csv(ctx.ground_truth, names, ctx.criterion))
+    atomic_write_text(out / "world.json", json.dumps({"config": sim.as_dict(), "world": ctx.sequence.world.describe(),
+                                                      "ground_truth": ctx.criterion.__dict__}, indent=2) + "\n")
+    extra: dict = {"source": f"sim demo (seed {seed}, {frames} frames, {width}x{height})"}
+    for step in steps:
+        extra.update(step(ctx))
+    extra["demo_runtime_s"] = round(time.perf_counter() - t0, 2)
+    ctx.summary = write_run(ctx.run, ctx.config, out, extra=extra)
+    return ctx.summary
