@@ -50,3 +50,9 @@ def register_datasets(register: Register) -> None:
 @hookspec
 def register_commands(cli) -> None:
     """Add commands to the ``loopclosure`` command line (a ``typer.Typer``)."""
+
+
+@hookspec
+def run_demo_extras(out, sequence) -> dict:
+    """Extra steps of ``loopclosure demo`` (e.g. an integration's pipeline) on the demo's generated
+    ``sequence`` (a ``loopclosure.sim`` SimSequence); write into ``out``, return keys for its summary."""

@@ -22,10 +22,11 @@ from loopclosure.io import atomic_write_text
 from .api import LoopCloser, LoopCloserOptions
 from .constraints import RegistrationParams
 from .geometry import ate_rmse, invert
-from .kitti import KittiSequence, open_sequence
+from .kitti import open_sequence
 from .odometry import KeyframePolicy, KeyframeSelector, LidarOdometry, kiss_config
 from .outputs import write_loops, write_plot, write_trajectories
 from .posegraph import PoseGraph, RobustKernel
+from .sources import SensorSequence
 
 # Frames this close in travel to the query are not loop candidates (they are odometry's job).
 RECENT_TRAVEL_M = 40.0
@@ -57,10 +58,15 @@ class SlamResult:
 def run(source: str | Path, out: str | Path, params: SlamParams | None = None, config: Config | None = None,
         on_frame: Callable[[int, int, dict], None] | None = None) -> SlamResult:
     """Run the pipeline on a KITTI-layout sequence folder and write its results to ``out``."""
+    return run_sequence(open_sequence(source), out, params, config, on_frame)
+
+
+def run_sequence(seq: SensorSequence, out: str | Path, params: SlamParams | None = None,
+                 config: Config | None = None, on_frame: Callable[[int, int, dict], None] | None = None) -> SlamResult:
+    """Run the pipeline on any sensor sequence (KITTI folder, in-memory simulation) into ``out``."""
     params = params or SlamParams()
     config = config or Config()
     out = Path(out)
-    seq = open_sequence(source)
     n_frames = len(seq) if params.max_frames is None else min(len(seq), params.max_frames)
     state = _State(seq, params, config)
     for f in range(n_frames):
@@ -74,7 +80,7 @@ def run(source: str | Path, out: str | Path, params: SlamParams | None = None, c
 class _State:
     """Everything the per-frame loop updates."""
 
-    def __init__(self, seq: KittiSequence, params: SlamParams, config: Config) -> None:
+    def __init__(self, seq: SensorSequence, params: SlamParams, config: Config) -> None:
         self.seq = seq
         self.params = params
         self.odometry = LidarOdometry(kiss_config(max_range=params.max_range_m, deskew=params.deskew,
@@ -130,7 +136,7 @@ def _timing_summary(timings: list[dict[str, float]]) -> dict:
                 "max_ms": round(float(np.max([t[k] for t in timings])), 3)} for k in keys}
 
 
-def _write(out: Path, seq: KittiSequence, state: _State, values, params: SlamParams, config: Config) -> SlamResult:
+def _write(out: Path, seq: SensorSequence, state: _State, values, params: SlamParams, config: Config) -> SlamResult:
     out.mkdir(parents=True, exist_ok=True)
     graph = state.graph
     odometry = _to_camera(np.stack(graph.odometry), seq.T_cam_velo)

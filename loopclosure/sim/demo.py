@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
+from .. import plugins
 from ..config import Config
 from ..io import atomic_write_text
 from . import groundtruth as gt
@@ -79,8 +80,10 @@ DEFAULT_STEPS: list[DemoStep] = [detect_step, score_step, plot_step]
 
 def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width: int = 640, height: int = 480,
              config: Config | None = None, steps: Sequence[DemoStep] = DEFAULT_STEPS,
-             on_frame: Callable | None = None) -> dict:
-    """Generate the demo drive, run ``steps`` (detect, score, plot), write the run folder into ``out``."""
+             on_frame: Callable | None = None, extras: bool = True) -> dict:
+    """Generate the demo drive, run ``steps`` (detect, score, plot), write the run folder into ``out``.
+
+    With ``extras``, installed integrations then run their steps (the ``run_demo_extras`` hook)."""
     from ..runner import write_run
 
     out = Path(out)
@@ -99,6 +102,8 @@ def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width:
     extra: dict = {"source": f"sim demo (seed {seed}, {frames} frames, {width}x{height})"}
     for step in steps:
         extra.update(step(ctx))
+    for result in plugins.load().hook.run_demo_extras(out=out, sequence=ctx.sequence) if extras else []:
+        extra.update(result or {})
     extra["demo_runtime_s"] = round(time.perf_counter() - t0, 2)
     ctx.summary = write_run(ctx.run, ctx.config, out, extra=extra)
     return ctx.summary
