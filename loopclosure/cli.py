@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "loopclosure.sim.commands",
     "loopclosure.evaluation.commands",
     "loopclosure.learned_commands",
+    "loopclosure.distributed.commands",
 ]
 
 
@@ -138,7 +139,9 @@ def main(argv: Optional[List[str]] = None) -> None:
         _register_commands()
         app(args=argv, prog_name="loopclosure")
     except LoopClosureError as exc:
-        console().print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
+        from rich.markup import escape
+
+        console().print(f"[red]error:[/red] {escape(str(exc))}", highlight=False, soft_wrap=True)  # "[ray]" is text
         sys.exit(1)
     except KeyboardInterrupt:
         console().print("[red]interrupted")

@@ -48,6 +48,8 @@ def sweep_command(
                                               help="KEY=LIST | START:STOP:COUNT | auto:COUNT (t_nn), repeatable"),
     out: Path = typer.Option(..., "--out", "-o", help="sweep folder: one run folder per grid point, results.csv, plots"),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="runs in parallel (local processes)"),
+    ray: Optional[str] = typer.Option(None, "--ray", help="run the grid points as tasks on a Ray cluster: HEAD:PORT, "
+                                      "'auto' (the cluster started on this machine) or 'local'; needs loopclosure[ray]"),
     margin: int = typer.Option(10, "--margin", "-m"),
     locations: str = typer.Option("10:250", help="LO:HI locations that t_nn=auto aims to span"),
     oracle: bool = typer.Option(False, help="also run each point with the ground-truth location proposals"),
@@ -58,11 +60,15 @@ def sweep_command(
     import yaml
 
     from ..cli import build_config, console, progress_bar
-    from ..errors import ConfigError
+    from ..errors import ConfigError, LoopClosureError
     from ..io import atomic_write_text
     from .grid import AutoRange, GridPoint, expand_grid, parse_param
     from .sweep import run_points, write_report
 
+    if ray:
+        from ..distributed.session import require_ray
+
+        require_ray()  # a missing extra is reported before any work
     base = json.loads(build_config(config, None, None, set_).model_dump_json())
     params = dict(parse_param(p) for p in (param or []))
     lo, _, hi = locations.partition(":")
@@ -81,7 +87,7 @@ def sweep_command(
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "sweep.yaml", yaml.safe_dump({
         "source": source, "gt": gt, "descriptors": list(descriptor), "params": list(param or []),
-        "grid": [p.as_dict() for p in points], "margin": margin, "jobs": jobs, "locations": locations,
+        "grid": [p.as_dict() for p in points], "margin": margin, "jobs": jobs, "ray": ray, "locations": locations,
         "oracle": oracle, "base_config": base}, sort_keys=False))
     with progress_bar("sweep") as bar:
         task = bar.add_task("runs", total=len(points), info="")
@@ -90,9 +96,24 @@ def sweep_command(
             bar.advance(task)
             bar.update(task, info=f"{row['label']} t_nn={row['t_nn']:.3g}: R@100P={row['recall_at_100_precision']:.3f}")
 
-        rows = run_points(points, source, gt, out, jobs, margin, base, on_done=done)
-    write_report(rows, out, title=f"{source}")
-    console().print(f"{len(rows)} runs -> {out / 'results.csv'}, {out / 'index.html'}")
+        failures = []
+        if ray:  # Ray is an optional extra: imported only when asked for
+            from ..distributed.ray_backend import run_points_on_ray
+
+            def failed(failure) -> None:
+                bar.advance(task)
+                bar.console.print(f"failed: {failure}", markup=False, highlight=False)
+
+            outcome = run_points_on_ray(points, source, gt, out, ray, margin, base, on_done=done, on_failure=failed)
+            rows, failures = outcome.rows, outcome.failures
+        else:
+            rows = run_points(points, source, gt, out, jobs, margin, base, on_done=done)
+    if rows:
+        write_report(rows, out, title=f"{source}")
+        console().print(f"{len(rows)} runs -> {out / 'results.csv'}, {out / 'index.html'}")
+    if failures:
+        raise LoopClosureError(f"{len(failures)} of {len(points)} grid points failed (listed in "
+                               f"{out / 'failures.json'}); run the sweep again to retry them, finished points are kept")
 
 
 def _auto_t_nn(source: str, descriptor: str, count: int, bounds: tuple[int, int], base: dict) -> list[float]:

@@ -1,0 +1,60 @@
+"""Connecting to a Ray cluster: the one place that imports ``ray`` and turns its errors into ours."""
+
+from __future__ import annotations
+
+import logging
+from contextlib import contextmanager
+from typing import Any, Iterator
+
+from ..errors import LoopClosureError
+
+INSTALL_HINT = "pip install 'loopclosure[ray]'"
+
+
+class RayUnavailableError(LoopClosureError):
+    """Ray is not installed, or the cluster at the given address cannot be reached."""
+
+
+def require_ray() -> Any:
+    """The ``ray`` module, or a one-line error telling the user how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise RayUnavailableError(f"--ray needs Ray, which is not installed: {INSTALL_HINT}") from None
+    return ray
+
+
+@contextmanager
+def ray_session(address: str, **init_options: Any) -> Iterator[Any]:
+    """Connect to ``address`` for the duration of the block and yield the ``ray`` module.
+
+    ``address``: ``HOST:PORT`` of a running head (``ray start --head``), ``ray://HOST:10001`` for
+    Ray Client, ``auto`` for the cluster started on this machine, or ``local`` for a private Ray on
+    this machine that lives as long as the block. A session the caller already opened (``ray.init``
+    in a notebook or a test) is used as it is and left open.
+    """
+    ray = require_ray()
+    if ray.is_initialized():
+        yield ray
+        return
+    options: dict[str, Any] = {"logging_level": logging.WARNING, **init_options}
+    if address != "local":
+        options["address"] = address
+    try:
+        ray.init(**options)
+    except (ConnectionError, ValueError, RuntimeError) as exc:
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise RayUnavailableError(f"--ray {address}: cannot connect to a Ray cluster ({reason})") from None
+    try:
+        yield ray
+    finally:
+        ray.shutdown()  # disconnects this driver; a cluster started by `ray start` keeps running
+
+
+def describe_error(exc: BaseException) -> str:
+    """One line for a failed Ray task: the task's own exception when there is one."""
+    from ray.exceptions import RayTaskError
+
+    cause = exc.cause if isinstance(exc, RayTaskError) and exc.cause is not None else exc
+    text = (str(cause).strip().splitlines() or [""])[0]
+    return f"{type(cause).__name__}: {text}" if text else type(cause).__name__
