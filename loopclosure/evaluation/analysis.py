@@ -69,6 +69,7 @@ def tsne_embedding(image_descriptors: np.ndarray, image_location: np.ndarray, se
                    max_images: int = 1500) -> dict:
     """2-D t-SNE of the image descriptors together with each location's mean descriptor."""
     from sklearn.manifold import TSNE
+    from threadpoolctl import threadpool_limits
 
     d = np.asarray(image_descriptors, dtype=np.float64)
     loc = np.asarray(image_location)[:len(d)]
@@ -79,5 +80,6 @@ def tsne_embedding(image_descriptors: np.ndarray, image_location: np.ndarray, se
     centres = np.stack([d[keep][loc[keep] == i].mean(axis=0) for i in ids]) if ids.size else np.zeros((0, d.shape[1]))
     points = np.vstack([d[keep], centres])
     perplexity = float(max(2.0, min(30.0, (len(points) - 1) / 3)))
-    xy = TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed).fit_transform(points)
+    with threadpool_limits(1):  # OpenMP threads only thrash on small inputs and shared machines
+        xy = TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed, n_jobs=1).fit_transform(points)
     return {"images": xy[:keep.size], "image_location": loc[keep], "locations": xy[keep.size:], "location_ids": ids}
