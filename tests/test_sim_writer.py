@@ -96,3 +96,18 @@ def test_sim_command(tmp_path: Path) -> None:
     assert not (tmp_path / "s" / "sequences" / "00" / "velodyne").exists()
     bad = CliRunner().invoke(app, ["sim", "--frames", "3", "--size", "64by48", "--out", str(tmp_path / "t")])
     assert bad.exit_code != 0
+
+
+@pytest.mark.slow
+def test_demo_writes_the_run_folder_with_precision_and_recall(tmp_path: Path) -> None:
+    from loopclosure.sim.demo import run_demo
+
+    summary = run_demo(tmp_path, frames=240, width=320, height=240)
+    for name in ("loops.txt", "img2loc.txt", "frames.jsonl", "summary.json", "config.yaml", "trajectory.png",
+                 "groundtruth/loops.txt", "groundtruth/loops.csv", "world.json"):
+        assert (tmp_path / name).is_file(), name
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["frames"] == 240 and "recall" in saved and "precision" in saved
+    assert summary["ground_truth_queries"] > 0
+    if summary["loops"]:
+        assert summary["precision"] == 1.0

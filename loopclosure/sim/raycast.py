@@ -20,13 +20,22 @@ class Hits:
 
 def nearby_walls(walls: Walls, origin: np.ndarray, max_range: float) -> np.ndarray:
     """Rows of the walls that can lie within ``max_range`` of ``origin``."""
-    mid = 0.5 * (walls.p0 + walls.p1)
-    return np.flatnonzero(np.linalg.norm(mid - origin, axis=1) - 0.5 * walls.length <= max_range)
+    d = walls.mid - origin
+    reach = max_range + walls.half_length
+    return np.flatnonzero(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] <= reach * reach)
 
 
-def cast(walls: Walls, origin: np.ndarray, angles: np.ndarray, max_range: float) -> Hits:
-    """Cast one horizontal ray per angle (radians, counter-clockwise from east) from ``origin``."""
+def cast(walls: Walls, origin: np.ndarray, angles: np.ndarray, max_range: float,
+         forward: np.ndarray | None = None) -> Hits:
+    """Cast one horizontal ray per angle (radians, counter-clockwise from east) from ``origin``.
+
+    With ``forward`` (a unit vector; every ray must point into its half-plane), walls wholly
+    behind the origin are skipped.
+    """
     rows = nearby_walls(walls, origin, max_range)
+    if forward is not None and rows.size:
+        ahead = ((walls.p0[rows] - origin) @ forward > 0) | ((walls.p1[rows] - origin) @ forward > 0)
+        rows = rows[ahead]
     n = angles.shape[0]
     if rows.size == 0:
         return Hits(np.full(n, np.inf), np.full(n, -1), np.zeros(n))

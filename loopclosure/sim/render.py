@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import textures as tx
-from .noise import value_noise
+from .noise import fractal_image, rng_for, value_noise
 from .raycast import cast
 from .world import FRONT, World
 
@@ -56,13 +56,36 @@ class Lighting:
     noise: float = 2.0
 
 
+# The road's grain: two tiles of incommensurate periods summed, so the pattern never repeats
+# within a city (a repeating road texture would be a source of false loop closures).
+COARSE_TILE_M, COARSE_PX_PER_M = 89.0, 4.0
+FINE_TILE_M, FINE_PX_PER_M = 13.0, 16.0
+PAVER_TILE_M = 12.0  # sidewalk slabs of 0.6 m
+STREET_LUT_STEP = 0.05  # metres per entry of the distance-to-street lookup tables
+GROUND_TEXTURE_RANGE = 300.0  # beyond this the ground is a blur anyway
+
+
 class TextureBank:
-    """Facade textures made on first sight and kept for the most recently seen buildings."""
+    """Facade textures made on first sight and kept for the most recently seen buildings; road tiles."""
 
     def __init__(self, world: World, capacity: int = 160) -> None:
         self.world = world
         self.capacity = capacity
         self._cache: OrderedDict[tuple[int, int], tx.Texture] = OrderedDict()
+        r = rng_for(world.seed, 50)
+        n = int(COARSE_TILE_M * COARSE_PX_PER_M)
+        self.coarse = (0.5 + 0.5 * fractal_image(r, (n, n), (3, 1), (0.8, 0.2))).astype(np.float32)
+        n = int(FINE_TILE_M * FINE_PX_PER_M)
+        self.fine = fractal_image(r, (n, n), (2, 1), (0.6, 0.4)).astype(np.float32)
+        n = int(PAVER_TILE_M * FINE_PX_PER_M)
+        yy, xx = np.mgrid[0:n, 0:n]
+        slab = int(0.6 * FINE_PX_PER_M)
+        joints = ((yy % slab) == 0) | ((xx % slab) == 0)
+        shade = rng_for(world.seed, 51).uniform(-0.15, 0.15, (n // slab + 1, n // slab + 1))[yy // slab, xx // slab]
+        self.pavers = (np.where(joints, -0.5, shade) + 0.2 * self.fine[:n, :n] if n <= self.fine.shape[0]
+                       else np.where(joints, -0.5, shade)).astype(np.float32)
+        self.street_x = _street_lut(world.street_x)
+        self.street_y = _street_lut(world.street_y)
 
     def get(self, building: int, face: int) -> tx.Texture:
         key = (building, face)
@@ -83,74 +106,143 @@ class TextureBank:
 def render(world: World, bank: TextureBank, camera: Camera, x: float, y: float, yaw: float,
            lighting: Lighting = Lighting(), rng: np.random.Generator | None = None, color: bool = False) -> CameraImage:
     """Render the view from (x, y) heading ``yaw`` (radians, counter-clockwise from east)."""
-    import cv2
-
     W, H, f = camera.width, camera.height, camera.fx
     xn = (np.arange(W) + 0.5 - W / 2) / f
     theta = yaw - np.arctan(xn)  # image x grows to the right, i.e. clockwise
-    hits = cast(world.walls, np.array([x, y]), theta, camera.max_range)
+    hits = cast(world.walls, np.array([x, y]), theta, camera.max_range, np.array([np.cos(yaw), np.sin(yaw)]))
     ray_scale = np.sqrt(1 + xn * xn)  # horizontal distance per unit of depth
-    z_wall = hits.distance / ray_scale
-    yn = ((np.arange(H) + 0.5 - H / 2) / f)[:, None]
-    heights = np.where(hits.wall >= 0, world.walls.height[np.maximum(hits.wall, 0)], 0.0)
-    with np.errstate(invalid="ignore"):
-        hz = camera.mount_height - yn * z_wall[None, :]  # height on the wall seen by each pixel
-    on_wall = (hz >= 0) & (hz <= heights[None, :]) & np.isfinite(z_wall)[None, :]
+    z_wall = (hits.distance / ray_scale).astype(np.float32)
+    yn = ((np.arange(H) + 0.5 - H / 2) / f).astype(np.float32)
+    horizon = int(np.searchsorted(yn, 0.0, side="right"))  # rows >= horizon look down at the ground
 
-    gray = np.zeros((H, W), np.float32)
-    labels = np.full((H, W), tx.SKY, np.uint8)
+    gray = np.empty((H, W), np.float32)
+    labels = np.empty((H, W), np.uint8)
     depth = np.full((H, W), np.inf, np.float32)
     tint = np.ones((H, W, 3), np.float32) if color else None
+    _sky(world, theta, yn[:horizon], gray[:horizon], labels[:horizon], tint)
+    _ground(world, bank, camera, x, y, theta, ray_scale, yn[horizon:], gray[horizon:], labels[horizon:],
+            depth[horizon:], tint[horizon:] if tint is not None else None)
+    _walls(world, bank, camera, hits, z_wall, yn, lighting, gray, labels, depth, tint)
 
-    # walls, grouped by wall and mip level
-    normal_angle = _outward_normal_angle(world)
-    level = np.clip(np.floor(np.log2(np.maximum(tx.DENSITY * z_wall / f, 1.0))), 0, tx.MIP_LEVELS - 1)
-    level = np.where(np.isfinite(level), level, 0).astype(np.int64)
-    visible = hits.wall >= 0
-    keys = hits.wall * tx.MIP_LEVELS + level
-    for key in np.unique(keys[visible]):
-        cols = np.flatnonzero(visible & (keys == key))
-        wall, lvl = divmod(int(key), tx.MIP_LEVELS)
-        tex = bank.get(int(world.walls.building[wall]), int(world.walls.face[wall]))
-        lvl = min(lvl, len(tex.levels) - 1)
-        img = tex.levels[lvl]
-        scale = tx.DENSITY / (1 << lvl)
-        height = world.walls.height[wall]
-        mask = on_wall[:, cols]
-        mapx = np.broadcast_to((hits.u[cols] * scale).astype(np.float32), mask.shape)
-        mapy = ((height - hz[:, cols]) * scale).astype(np.float32)
-        sampled = cv2.remap(img, np.ascontiguousarray(mapx), mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        lab = cv2.remap(tex.labels, np.ascontiguousarray(mapx * (1 << lvl)), mapy * (1 << lvl), cv2.INTER_NEAREST,
-                        borderMode=cv2.BORDER_REFLECT)
-        shade = 0.75 + 0.35 * max(0.0, np.cos(normal_angle[wall] - lighting.sun_azimuth))
-        sub_g = gray[:, cols]
-        sub_g[mask] = sampled[mask].astype(np.float32) * shade
-        gray[:, cols] = sub_g
-        sub_l = labels[:, cols]
-        sub_l[mask] = lab[mask]
-        labels[:, cols] = sub_l
-        if tint is not None:
-            sub_t = tint[:, cols]
-            sub_t[mask] = tex.tint
-            tint[:, cols] = sub_t
-    depth[on_wall] = np.broadcast_to(z_wall[None, :], (H, W))[on_wall]
-
-    _ground(world, camera, x, y, theta, ray_scale, yn, on_wall, gray, labels, depth, tint)
-    sky = labels == tx.SKY
-    if sky.any():
-        rows, cols = np.nonzero(sky)
-        elev = -yn[rows, 0]
-        clouds = value_noise(theta[cols] * 8.0, elev * 12.0, 1.0, world.seed + 3)
-        gray[sky] = 185 + 50 * np.clip(elev, 0, 1) + 18 * clouds
-        if tint is not None:
-            tint[sky] = (1.18, 1.0, 0.82)
-
-    out = gray * lighting.gain + lighting.offset
+    out = gray * np.float32(lighting.gain) + np.float32(lighting.offset)
     if rng is not None and lighting.noise > 0:
-        out += rng.normal(0, lighting.noise, out.shape).astype(np.float32)
-    gray8 = np.clip(out, 0, 255).astype(np.uint8)
+        out += rng.standard_normal(out.shape, dtype=np.float32) * np.float32(lighting.noise)
+    np.clip(out, 0, 255, out=out)
+    gray8 = out.astype(np.uint8)
     color8 = np.clip(out[:, :, None] * tint, 0, 255).astype(np.uint8) if tint is not None else None
     return CameraImage(gray8, labels, depth, color8)
+
+
+def _walls(world: World, bank: TextureBank, camera: Camera, hits, z_wall: np.ndarray, yn: np.ndarray,
+           lighting: Lighting, gray: np.ndarray, labels: np.ndarray, depth: np.ndarray, tint: np.ndarray | None) -> None:
+    """Texture every run of image columns that sees one wall at one mip level."""
+    import cv2
+
+    f = camera.fx
+    level = np.zeros(z_wall.shape, np.int64)
+    seen = hits.wall >= 0
+    level[seen] = np.clip(np.floor(np.log2(np.maximum(tx.DENSITY * z_wall[seen] / f, 1.0))), 0, tx.MIP_LEVELS - 1)
+    keys = np.where(seen, hits.wall * tx.MIP_LEVELS + level, -1)
+    edges = np.flatnonzero(np.diff(keys)) + 1
+    starts = np.concatenate([[0], edges])
+    ends = np.concatenate([edges, [keys.size]])
+    normal_angle = _outward_normal_angle(world)
+    h_cam = camera.mount_height
+    for a, b in zip(starts, ends):
+        if keys[a] < 0:
+            continue
+        wall, lvl = divmod(int(keys[a]), tx.MIP_LEVELS)
+        height = float(world.walls.height[wall])
+        z = z_wall[a:b]
+        # rows that can see this wall: from its top edge down to where it meets the road
+        top = int(np.searchsorted(yn, (h_cam - height) / z.max(), side="left"))
+        bottom = int(np.searchsorted(yn, h_cam / z.min(), side="right"))
+        if bottom <= top:
+            continue
+        tex = bank.get(int(world.walls.building[wall]), int(world.walls.face[wall]))
+        lvl = min(lvl, len(tex.levels) - 1)
+        scale = np.float32(tx.DENSITY / (1 << lvl))
+        hz = np.float32(h_cam) - yn[top:bottom, None] * z[None, :]
+        mask = (hz >= 0) & (hz <= height)
+        mapy = (np.float32(height) - hz) * scale
+        mapx = np.ascontiguousarray(np.broadcast_to(hits.u[a:b].astype(np.float32) * scale, mask.shape))
+        sampled = cv2.remap(tex.levels[lvl], mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        up = np.float32(1 << lvl)
+        lab = cv2.remap(tex.labels, mapx * up, mapy * up, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REFLECT)
+        shade = np.float32(0.75 + 0.35 * max(0.0, np.cos(normal_angle[wall] - lighting.sun_azimuth)))
+        np.copyto(gray[top:bottom, a:b], sampled.astype(np.float32) * shade, where=mask)
+        np.copyto(labels[top:bottom, a:b], lab, where=mask)
+        np.copyto(depth[top:bottom, a:b], np.broadcast_to(z[None, :], mask.shape), where=mask)
+        if tint is not None:
+            np.copyto(tint[top:bottom, a:b], np.array(tex.tint, np.float32), where=mask[:, :, None])
+
+
+def _sky(world: World, theta: np.ndarray, yn: np.ndarray, gray: np.ndarray, labels: np.ndarray,
+         tint: np.ndarray | None) -> None:
+    """Sky above the horizon: brighter overhead, soft clouds fixed to the compass (computed coarsely)."""
+    import cv2
+
+    labels[:] = tx.SKY
+    if yn.size == 0:
+        return
+    h, w = gray.shape
+    ch, cw = max(2, h // 8), max(2, w // 8)
+    el = -yn[np.linspace(0, h - 1, ch).astype(int)]
+    th = theta[np.linspace(0, w - 1, cw).astype(int)]
+    clouds = value_noise(th[None, :] * 8.0, el[:, None] * 12.0, 1.0, world.seed + 3)
+    clouds = cv2.resize(clouds.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    gray[:] = 185 + 50 * np.clip(-yn, 0, 1)[:, None] + 18 * clouds
+    if tint is not None:
+        tint[: h] = (1.18, 1.0, 0.82)
+
+
+def _ground(world: World, bank: TextureBank, camera: Camera, x: float, y: float, theta: np.ndarray,
+            ray_scale: np.ndarray, yn: np.ndarray, gray: np.ndarray, labels: np.ndarray, depth: np.ndarray,
+            tint: np.ndarray | None) -> None:
+    """Road, sidewalk, curbs and lane markings below the horizon (walls are drawn over them after)."""
+    import cv2
+
+    if yn.size == 0:
+        return
+    p = world.params
+    z = (camera.mount_height / yn).astype(np.float32)  # depth of each ground row
+    # texture lookups only need the ground point relative to the camera, within the table's reach
+    dist = np.minimum(z, np.float32(GROUND_TEXTURE_RANGE))[:, None] * ray_scale.astype(np.float32)[None, :]
+    rx = dist * np.cos(theta).astype(np.float32)[None, :]
+    ry = dist * np.sin(theta).astype(np.float32)[None, :]
+    ix = ((rx + np.float32(x - bank.street_x.origin)) * np.float32(1.0 / STREET_LUT_STEP)).astype(np.int32)
+    iy = ((ry + np.float32(y - bank.street_y.origin)) * np.float32(1.0 / STREET_LUT_STEP)).astype(np.int32)
+    dx = np.take(bank.street_x.table, ix, mode="clip")
+    dy = np.take(bank.street_y.table, iy, mode="clip")
+    near = np.minimum(dx, dy)
+    road = near < p.road_half_width
+    coarse = _tile(bank.coarse, COARSE_TILE_M, COARSE_PX_PER_M, x, y, rx, ry)
+    fine = _tile(bank.fine, FINE_TILE_M, FINE_PX_PER_M, x, y, rx, ry)
+    pavers = _tile(bank.pavers, PAVER_TILE_M, FINE_PX_PER_M, x, y, rx, ry)
+    fade = np.clip(1.0 - z / 20.0, 0.0, 1.0)[:, None]  # fine grain fades out instead of aliasing into flicker
+    value = np.where(road, 72 + 14 * fade * fine, 128 + 40 * fade * pavers) + 30 * coarse
+    curb = (~road) & (near < p.road_half_width + 0.2)
+    value[curb] = 175
+    # dashed centre lines, not inside the intersections
+    marking = (((dx < 0.08) & (dy > p.road_half_width) & np.take(bank.street_y.dash, iy, mode="clip"))
+               | ((dy < 0.08) & (dx > p.road_half_width) & np.take(bank.street_x.dash, ix, mode="clip")))
+    value[marking] = 215
+    gray[:] = value
+    labels[:] = np.where(marking, tx.MARKING, np.where(road, tx.ROAD, tx.SIDEWALK))
+    depth[:] = z[:, None]
+    if tint is not None:
+        tint[~road] = (0.95, 1.0, 1.05)
+
+
+def _tile(tile: np.ndarray, period_m: float, px_per_m: float, x: float, y: float, rx: np.ndarray,
+          ry: np.ndarray) -> np.ndarray:
+    """Sample a wrapping ground tile at camera-relative ground points (small map values for remap)."""
+    import cv2
+
+    ox = np.float32((x % period_m) * px_per_m)
+    oy = np.float32((y % period_m) * px_per_m)
+    s = np.float32(px_per_m)
+    return cv2.remap(tile, rx * s + ox, ry * s + oy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
 
 
 def _outward_normal_angle(world: World) -> np.ndarray:
@@ -158,44 +250,16 @@ def _outward_normal_angle(world: World) -> np.ndarray:
     return np.arctan2(-d[:, 0], d[:, 1])
 
 
-def _ground(world: World, camera: Camera, x: float, y: float, theta: np.ndarray, ray_scale: np.ndarray,
-            yn: np.ndarray, on_wall: np.ndarray, gray: np.ndarray, labels: np.ndarray, depth: np.ndarray,
-            tint: np.ndarray | None) -> None:
-    """Road, sidewalk and lane markings where a pixel's ray meets the ground before any wall."""
-    p = world.params
-    ground = (yn > 0) & ~on_wall
-    rows, cols = np.nonzero(ground)
-    if rows.size == 0:
-        return
-    z = camera.mount_height / yn[rows, 0]
-    dist = z * ray_scale[cols]
-    gx = x + dist * np.cos(theta[cols])
-    gy = y + dist * np.sin(theta[cols])
-    dx = _distance_to(world.street_x, gx)
-    dy = _distance_to(world.street_y, gy)
-    road = np.minimum(dx, dy) < p.road_half_width
-    # fine grain fades with distance instead of aliasing into flicker
-    fine = np.clip(1.0 - z / 20.0, 0.0, 1.0)
-    coarse = value_noise(gx, gy, 0.7, world.seed + 5)
-    grain = value_noise(gx, gy, 0.12, world.seed + 6)
-    value = np.where(road, 72 + 30 * coarse, 128 + 25 * coarse) + 22 * fine * (grain - 0.5)
-    slabs = (~road) & (((np.abs(gx) % 0.6) < 0.04) | ((np.abs(gy) % 0.6) < 0.04))
-    value = np.where(slabs, value * 0.8, value)
-    curb = (~road) & (np.minimum(dx, dy) < p.road_half_width + 0.2)
-    value = np.where(curb, 175, value)
-    # dashed centre lines, not inside the intersections
-    along_x = (dx < 0.08) & (dy > p.road_half_width) & ((np.abs(gy) % 6.0) < 3.0)
-    along_y = (dy < 0.08) & (dx > p.road_half_width) & ((np.abs(gx) % 6.0) < 3.0)
-    marking = along_x | along_y
-    value = np.where(marking, 215, value)
-    gray[rows, cols] = value
-    labels[rows, cols] = np.where(marking, tx.MARKING, np.where(road, tx.ROAD, tx.SIDEWALK))
-    depth[rows, cols] = z
-    if tint is not None:
-        tint[rows, cols] = np.where(road[:, None], np.array([1.0, 1.0, 1.0]), np.array([0.95, 1.0, 1.05]))
+@dataclass
+class _StreetLut:
+    origin: float
+    table: np.ndarray  # distance to the nearest street line, every STREET_LUT_STEP metres
+    dash: np.ndarray  # whether a dashed centre line is painted at this coordinate (3 m on, 3 m off)
 
 
-def _distance_to(lines: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Distance from each value to the nearest of the sorted ``lines``."""
+def _street_lut(lines: np.ndarray, margin: float = 400.0) -> _StreetLut:
+    origin = float(lines[0] - margin)
+    v = origin + np.arange(int((lines[-1] - lines[0] + 2 * margin) / STREET_LUT_STEP) + 1) * STREET_LUT_STEP
     k = np.clip(np.searchsorted(lines, v), 1, len(lines) - 1)
-    return np.minimum(np.abs(v - lines[k - 1]), np.abs(v - lines[k]))
+    table = np.minimum(np.abs(v - lines[k - 1]), np.abs(v - lines[k])).astype(np.float32)
+    return _StreetLut(origin, table, np.mod(v, 6.0) < 3.0)

@@ -61,9 +61,13 @@ class Walls:
     building: np.ndarray  # W, index into World.buildings
     face: np.ndarray  # W, FRONT or SIDE
     length: np.ndarray = field(init=False)
+    mid: np.ndarray = field(init=False)
+    half_length: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         self.length = np.linalg.norm(self.p1 - self.p0, axis=1)
+        self.mid = 0.5 * (self.p0 + self.p1)
+        self.half_length = 0.5 * self.length
 
     def __len__(self) -> int:
         return int(self.p0.shape[0])
