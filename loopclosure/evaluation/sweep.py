@@ -56,9 +56,9 @@ def run_grid_point(point: dict, source: str, gt: str, out: str, margin: int = 10
                             proposer=OracleProposer(truth) if p.oracle else None)
     result = run(frames, config, detector=detector)
     write_run(result, config, run_dir, extra={"source": source, "ground_truth": gt, "grid_point": p.as_dict()})
-    evaluation = evaluate_run(read_run(run_dir), truth, margin)
-    settings = ContinuitySettings(**(continuity or {"fps": frames.fps or 10.0}))
     record = read_run(run_dir)
+    evaluation = evaluate_run(record, truth, margin)
+    settings = ContinuitySettings(**(continuity or {"fps": frames.fps or 10.0}))
     cont = continuity_of(record.image_location, settings)
     evaluation["continuity"] = cont
     evaluation["distinctiveness"] = distinctiveness(evaluation.get("fplc", 0))
