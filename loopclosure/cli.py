@@ -61,6 +61,8 @@ def run(
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML/JSON configuration file"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="override a key, e.g. --set t_nn=0.3"),
     flat: bool = typer.Option(False, "--flat", help="search every past image, without locations (a baseline)"),
+    fps: Optional[float] = typer.Option(None, min=0.001, help="frame rate of a folder source [default: from a "
+                                        "times.txt beside the images, else unknown]"),
     strict: bool = typer.Option(False, help="stop at an unreadable image instead of skipping it"),
     checkpoint_every: int = typer.Option(0, min=0, help="save the whole state to OUT/map.lcmap every N frames"),
     resume: bool = typer.Option(False, "--resume", help="continue from OUT/map.lcmap after an interruption"),
@@ -74,6 +76,8 @@ def run(
 
     cfg = build_config(config, descriptor, features, (set_ or []) + (["flat=true"] if flat else []))
     frames = open_source(source)
+    if fps is not None:
+        frames.fps = fps
     checkpoint = out / MAP_FILE if (checkpoint_every or resume or save_map) else None
     if resume and not (checkpoint and checkpoint.exists()):
         console().print(f"no checkpoint in {out}: starting from the first frame")
