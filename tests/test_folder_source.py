@@ -25,7 +25,7 @@ def test_frame_rate_from_a_kitti_style_times_file(tmp_path):
     write_images(seq / "image_0", [f"{i:06d}.png" for i in range(5)])
     np.savetxt(seq / "times.txt", np.arange(5) * 0.1)
     source = open_source(seq / "image_0")
-    assert abs(source.fps - 10.0) < 1e-6 and source[3].timestamp == 0.3
+    assert abs(source.fps - 10.0) < 1e-6 and abs(source[3].timestamp - 0.3) < 1e-9
     assert resolve_recent_window(None, source.fps, len(source)) == 200
 
 
