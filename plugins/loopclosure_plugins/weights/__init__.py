@@ -1,0 +1,1 @@
+"""Default weights of the learned descriptors (data files, made with ``loopclosure train``)."""

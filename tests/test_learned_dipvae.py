@@ -1,0 +1,138 @@
+"""DIP-VAE descriptor: shapes, determinism, distances, bad input, and the resumable train command."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from conftest import textured_image  # noqa: E402
+from loopclosure import plugins  # noqa: E402
+from loopclosure.cli import main  # noqa: E402
+from loopclosure.errors import InputError, LoopClosureError  # noqa: E402
+from loopclosure.types import Frame  # noqa: E402
+
+
+def cli(*args: str) -> int:
+    """Run the command line in this process; its exit status."""
+    try:
+        main(list(args))
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 0
+
+
+def colour(seed: int, size=(96, 128)) -> np.ndarray:
+    return np.dstack([textured_image(seed + k, size) for k in range(3)])
+
+
+@pytest.fixture(scope="module")
+def tiny_weights(tmp_path_factory) -> Path:
+    """A 1-epoch DIP-VAE trained on 8 tiny images by the real command (size 32)."""
+    import cv2
+
+    root = tmp_path_factory.mktemp("dipvae")
+    images = root / "images"
+    images.mkdir()
+    for i in range(8):
+        cv2.imwrite(str(images / f"{i}.png"), colour(i, (40, 48)))
+    out = root / "tiny.pt"
+    assert cli("train", "dipvae", "--images", str(images), "--size", "32", "--epochs", "1", "--batch-size", "4",
+               "--out", str(out)) == 0
+    return out
+
+
+def test_train_writes_weights_recipe_and_resumes(tiny_weights: Path):
+    report = json.loads(tiny_weights.with_suffix(".json").read_text())
+    assert report["epochs_done"] == 1 and report["t_nn"] > 0
+    first_epoch_loss = report["history"][0]["loss"]
+    images = report["config"]["images"][0]
+    # asking for 2 epochs continues from the checkpoint: epoch 0 is not redone
+    assert cli("train", "dipvae", "--images", images, "--size", "32", "--epochs", "2", "--batch-size", "4",
+               "--out", str(tiny_weights)) == 0
+    report = json.loads(tiny_weights.with_suffix(".json").read_text())
+    assert [h["epoch"] for h in report["history"]] == [0, 1]
+    assert report["history"][0]["loss"] == first_epoch_loss
+
+
+def test_training_is_seeded(tiny_weights: Path, tmp_path: Path):
+    import torch
+
+    images = json.loads(tiny_weights.with_suffix(".json").read_text())["config"]["images"][0]
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"w{k}.pt"
+        assert cli("train", "dipvae", "--images", images, "--size", "32", "--epochs", "1", "--batch-size", "4",
+                   "--out", str(out)) == 0
+        outs.append(torch.load(out, weights_only=True)["encoder"])
+    for key in outs[0]:
+        assert torch.equal(outs[0][key], outs[1][key]), key
+
+
+def test_resume_refuses_a_different_configuration(tiny_weights: Path):
+    images = json.loads(tiny_weights.with_suffix(".json").read_text())["config"]["images"][0]
+    assert cli("train", "dipvae", "--images", images, "--size", "32", "--epochs", "3", "--batch-size", "4",
+               "--lr", "0.01", "--out", str(tiny_weights)) == 1
+
+
+def test_tiny_weights_shapes_and_determinism(tiny_weights: Path):
+    from loopclosure_plugins.learned.dipvae import DipVaeDescriptor
+
+    d = DipVaeDescriptor(size=32, weights=str(tiny_weights))
+    frames = [Frame(i, colour(i)) for i in range(5)] + [Frame(5, textured_image(9, (31, 57)))]
+    batch = d.describe_batch(frames)
+    assert batch.shape == (6, 128) and batch.dtype == np.float32 and np.all(np.isfinite(batch))
+    single = np.stack([d.describe(f) for f in frames])
+    np.testing.assert_allclose(batch, single, rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(d.describe_batch(frames), batch)
+    assert d.describe_batch([]).shape == (0, 128)
+
+
+@pytest.mark.parametrize("name,size", [("dipvae-r64", 64), ("dipvae-r128", 128)])
+def test_default_weights_contract(name: str, size: int):
+    d = plugins.create("descriptor", name)
+    assert (d.name, d.dim, d.metric) == (name, 128, "euclidean")
+    assert 0 < d.default_t_nn < 100
+    base = colour(3, (120, 160))
+    noise = np.random.default_rng(0).integers(-4, 5, base.shape)
+    brighter = np.clip(base.astype(np.int16) + noise, 0, 255).astype(np.uint8)
+    other = colour(50, (120, 160))
+    g = d.describe_batch([Frame(0, base), Frame(1, brighter), Frame(2, other), Frame(3, base[:, :, 0])])
+    assert g.shape == (4, 128)
+    near, far = np.linalg.norm(g[0] - g[1]), np.linalg.norm(g[0] - g[2])
+    assert near < far  # the same view with a little sensor noise is closer than another image
+
+
+def test_default_weights_on_real_images(rtabmap_samples: Path):
+    from loopclosure.io import read_image
+
+    d = plugins.create("descriptor", "dipvae-r64")
+    images = [read_image(rtabmap_samples / "samples" / f"{i}.jpg") for i in (1, 2, 40)]
+    g = d.describe_batch([Frame(i, im) for i, im in enumerate(images)])
+    # consecutive frames of the trajectory are closer than a frame from far along it
+    assert np.linalg.norm(g[0] - g[1]) < np.linalg.norm(g[0] - g[2])
+
+
+@pytest.mark.parametrize("image", [np.zeros((0, 10), np.uint8), np.zeros((20, 20), np.float32),
+                                   np.zeros((20, 20, 4), np.uint8)])
+def test_bad_images_are_input_errors(image: np.ndarray, tiny_weights: Path):
+    from loopclosure_plugins.learned.dipvae import DipVaeDescriptor
+
+    d = DipVaeDescriptor(size=32, weights=str(tiny_weights))
+    with pytest.raises(InputError, match="frame bad.png"):
+        d.describe(Frame(0, image, name="bad.png"))
+
+
+def test_bad_weights(tmp_path: Path, tiny_weights: Path):
+    with pytest.raises(LoopClosureError, match="no such file"):
+        plugins.create("descriptor", "dipvae-r64", weights=str(tmp_path / "missing.pt"))
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a torch file")
+    with pytest.raises(LoopClosureError, match="junk.pt"):
+        plugins.create("descriptor", "dipvae-r64", weights=str(junk))
+    with pytest.raises(LoopClosureError, match="32 px"):
+        plugins.create("descriptor", "dipvae-r64", weights=str(tiny_weights))
