@@ -11,10 +11,14 @@ from ..io import format_loops
 
 @dataclass(frozen=True)
 class LoopCriterion:
-    """Image j closes a loop with a later image i when both see the same place the same way."""
+    """Image j closes a loop with a later image i when both see the same place the same way.
 
-    radius: float = 5.0  # metres between the camera positions
-    max_angle: float = 30.0  # degrees between the viewing directions
+    A forward camera with an 81 degree field of view shares most of a street's facades with a
+    view 10 m behind it or turned 45 degrees into a corner, so those count as the same place.
+    """
+
+    radius: float = 10.0  # metres between the camera positions
+    max_angle: float = 45.0  # degrees between the viewing directions
     exclude_s: float = 20.0  # images this recent are never loops (the detector's default window)
 
 

@@ -93,7 +93,7 @@ class SimSequence:
         tr = self.trajectory
         return loops_from_poses(self.positions(), tr.yaw, tr.t, criterion)
 
-    def ground_truth(self, radius: float = 5.0, max_angle: float = 30.0, exclude_s: float = 20.0):
+    def ground_truth(self, radius: float = 10.0, max_angle: float = 45.0, exclude_s: float = 20.0):
         """The true loops as an evaluation ``GroundTruth`` (see ``groundtruth.LoopCriterion``)."""
         from ..evaluation.groundtruth import GroundTruth
 
