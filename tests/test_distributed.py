@@ -90,3 +90,17 @@ def test_ray_option_without_ray_is_one_line_naming_the_extra(images, tmp_path, m
     err = capsys.readouterr().err.strip()
     assert "pip install 'loopclosure[ray]'" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "d.npz").exists()
+
+
+def test_an_address_nobody_listens_on_fails_fast():
+    import socket
+
+    from loopclosure.distributed.session import RayUnavailableError, _check_reachable
+
+    with socket.socket() as s:  # a port that was free a moment ago, and closed
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    with pytest.raises(RayUnavailableError, match=f"127.0.0.1:{port}: no Ray head answers there"):
+        _check_reachable(f"127.0.0.1:{port}", timeout_s=2)
+    with pytest.raises(RayUnavailableError, match="expected HOST:PORT"):
+        _check_reachable("headnode")

@@ -39,11 +39,11 @@ DETERMINISTIC = ["label", "descriptor", "params", "t_nn", "t_inliers", "frames",
 
 @pytest.fixture(scope="module")
 def cluster():
-    """A real Ray head on this machine, 2 CPUs, a small object store; its GCS address on loopback."""
+    """A new Ray head on this machine (not a cluster someone started), 2 CPUs, a small object store."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     if ray.is_initialized():
         pytest.skip("a Ray session is already open in this process")
-    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20, logging_level=logging.WARNING)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20, logging_level=logging.WARNING)
     port = ray.get_runtime_context().gcs_address.rpartition(":")[2]
     yield f"127.0.0.1:{port}"
     ray.shutdown()
@@ -105,12 +105,14 @@ def test_a_failing_point_is_reported_and_the_rerun_skips_finished_points(sweeps,
     images, gt = revisit
     stamps = {p.id: (on_ray / p.id / "result.json").stat().st_mtime_ns for p in points}
     broken = GridPoint("phog?no_such_option=1", {"t_nn": T_NN[0]})
+    fresh = GridPoint("phog", {"t_nn": 0.03})  # runs beside the failing task
     reported = []
-    outcome = run_points_on_ray([points[0], broken, points[1]], str(images), str(gt), on_ray, cluster, margin=0,
-                                base_config=BASE, on_failure=reported.append)
+    outcome = run_points_on_ray([points[0], broken, fresh, points[1]], str(images), str(gt), on_ray, cluster,
+                                margin=0, base_config=BASE, on_failure=reported.append)
     assert [f.point for f in outcome.failures] == [broken] == [f.point for f in reported]
     assert "no_such_option" in outcome.failures[0].error and "phog?no_such_option=1" in str(outcome.failures[0])
-    assert [r["t_nn"] for r in outcome.rows] == T_NN
+    assert [r["t_nn"] for r in outcome.rows] == [T_NN[0], 0.03, T_NN[1]]
+    assert (on_ray / fresh.id / "result.json").is_file()
     assert {p.id: (on_ray / p.id / "result.json").stat().st_mtime_ns for p in points} == stamps  # not run again
     saved = json.loads((on_ray / FAILURES_FILE).read_text())
     assert saved[0]["point"] == broken.as_dict() and "no_such_option" in saved[0]["error"]

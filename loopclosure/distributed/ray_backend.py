@@ -3,7 +3,7 @@
 Each task writes its own run folder under the sweep folder, so ``out`` (and the source and ground
 truth) must be paths every node can read and write, as on a shared file system. Results are
 collected as tasks finish; a task that fails is reported with its grid point and the others go on.
-A re-run skips the points whose ``result.json`` exists (``run_grid_point`` returns it unchanged).
+A re-run skips the points whose ``result.json`` exists: they are read here, not sent to the cluster.
 """
 
 from __future__ import annotations
@@ -53,26 +53,37 @@ def run_points_on_ray(points: Sequence[GridPoint], source: str, gt: str, out: Pa
     out = Path(out).resolve()  # a worker's working directory is not the driver's
     source, gt = absolute_spec(source), absolute_spec(gt)
     args = [(p.as_dict(), source, gt, str(out), margin, base_config, continuity) for p in points]
-    rows: list[dict | None] = [None] * len(points)
+    rows: list[dict | None] = [_saved_row(p, out) for p in points]
+    for row in rows:
+        if row is not None and on_done:
+            on_done(row)
+    todo = [k for k, row in enumerate(rows) if row is None]
     failed: dict[int, GridPointFailure] = {}
-    with ray_session(address) as ray:
-        task = ray.remote(num_cpus=cpus_per_task)(grid_point_task)
-        pending = {task.remote(a, cpus_per_task): k for k, a in enumerate(args)}
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            k = pending.pop(ready[0])
-            try:
-                rows[k] = ray.get(ready[0])
-            except ray.exceptions.RayError as exc:
-                failed[k] = GridPointFailure(points[k], describe_error(exc))
-                if on_failure:
-                    on_failure(failed[k])
-                continue
-            if on_done:
-                on_done(rows[k])
+    if todo:  # a finished sweep needs no cluster
+        with ray_session(address) as ray:
+            task = ray.remote(num_cpus=cpus_per_task)(grid_point_task)
+            pending = {task.remote(args[k], cpus_per_task): k for k in todo}
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                k = pending.pop(ready[0])
+                try:
+                    rows[k] = ray.get(ready[0])
+                except ray.exceptions.RayError as exc:
+                    failed[k] = GridPointFailure(points[k], describe_error(exc))
+                    if on_failure:
+                        on_failure(failed[k])
+                    continue
+                if on_done:
+                    on_done(rows[k])
     failures = [failed[k] for k in sorted(failed)]
     write_failures(failures, out)
     return SweepOutcome([r for r in rows if r is not None], failures)
+
+
+def _saved_row(point: GridPoint, out: Path) -> dict | None:
+    """The row ``run_grid_point`` saved for this point (its last write), when the point has finished."""
+    saved = out / point.id / "result.json"
+    return json.loads(saved.read_text()) if saved.is_file() else None
 
 
 def write_failures(failures: Sequence[GridPointFailure], out: Path) -> None:

@@ -37,9 +37,10 @@ def ray_session(address: str, **init_options: Any) -> Iterator[Any]:
     if ray.is_initialized():
         yield ray
         return
-    options: dict[str, Any] = {"logging_level": logging.WARNING, **init_options}
     if address != "local":
-        options["address"] = address
+        _check_reachable(address)
+    # "local" is Ray's own word for a new private instance, even where `ray start` runs a cluster
+    options: dict[str, Any] = {"address": address, "logging_level": logging.WARNING, **init_options}
     try:
         ray.init(**options)
     except (ConnectionError, ValueError, RuntimeError) as exc:
@@ -49,6 +50,22 @@ def ray_session(address: str, **init_options: Any) -> Iterator[Any]:
         yield ray
     finally:
         ray.shutdown()  # disconnects this driver; a cluster started by `ray start` keeps running
+
+
+def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
+    """Fail fast on a HOST:PORT nobody listens on (``ray.init`` would retry for minutes)."""
+    import socket
+
+    if address == "auto" or "://" in address:
+        return
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit():
+        raise RayUnavailableError(f"--ray {address}: expected HOST:PORT (e.g. 10.0.0.1:6379), 'auto' or 'local'")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise RayUnavailableError(f"--ray {address}: no Ray head answers there ({exc.strerror or exc}); "
+                                  f"start one with `ray start --head --port={port}`") from None
 
 
 def describe_error(exc: BaseException) -> str:
