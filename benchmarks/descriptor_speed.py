@@ -6,7 +6,8 @@ Frames are the RTAB-Map samples (512 x 384) when ../shared/data is present, else
 640 x 480 images; each plugin resizes them itself, so the time includes its resizing. LoST
 gets synthetic labels through the ``frame-labels`` segmenter; ``precomputed`` and
 ``external`` compute nothing of their own and are skipped. The load average is recorded:
-on a shared machine other work slows every figure.
+on a shared machine other work slows every wall-clock figure, so the CPU time the process
+used is reported too (``*_cpu_*``: the cost of the work itself, summed over its threads).
 """
 
 from __future__ import annotations
@@ -51,21 +52,26 @@ def load_frames(n: int):
 def time_plugin(descriptor, frames, batch: int, singles: int, repeats: int) -> dict:
     descriptor.describe_batch(frames[:min(batch, 8)])  # warm-up: lazy initialisation, allocator
     batch_frames = frames[:batch]
-    per_image = []
+    per_image, cpu_per_image = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         descriptor.describe_batch(batch_frames)
         per_image.append((time.perf_counter() - t0) / len(batch_frames))
-    single = []
+        cpu_per_image.append((time.process_time() - c0) / len(batch_frames))
+    single, cpu_single = [], []
     for frame in frames[:singles]:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         descriptor.describe(frame)
         single.append(time.perf_counter() - t0)
+        cpu_single.append(time.process_time() - c0)
     best = min(per_image)
     return {"dim": int(descriptor.dim), "metric": descriptor.metric, "batch_size": len(batch_frames),
             "batch_ms_per_image": round(best * 1e3, 4), "batch_images_per_s": round(1.0 / best, 1),
             "single_ms_median": round(statistics.median(single) * 1e3, 3),
-            "single_ms_p90": round(float(np.percentile(single, 90)) * 1e3, 3)}
+            "single_ms_p90": round(float(np.percentile(single, 90)) * 1e3, 3),
+            # CPU time used by this process: what the work costs, whatever else runs on the machine
+            "batch_cpu_ms_per_image": round(min(cpu_per_image) * 1e3, 4),
+            "single_cpu_ms_median": round(statistics.median(cpu_single) * 1e3, 3)}
 
 
 def main() -> None:

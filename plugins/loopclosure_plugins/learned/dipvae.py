@@ -42,7 +42,7 @@ class DipVaeDescriptor:
     metric = "euclidean"
 
     def __init__(self, size: int = 64, weights: str | None = None, device: str | None = None,
-                 batch_size: int = 256, name: str | None = None) -> None:
+                 batch_size: int = 256, threads: int | None = 1, name: str | None = None) -> None:
         import torch
 
         self.path = resolve(weights, default_filename(size), "dipvae")
@@ -54,7 +54,8 @@ class DipVaeDescriptor:
         self.dim = shape.latent
         # the median consecutive-frame distance on the training sequences, measured when training
         self.default_t_nn = float(data["t_nn"])
-        self.device = torch_device(device)
+        # one thread: ~10 M multiply-adds per image gain nothing from splitting, and lose on a busy CPU
+        self.device = torch_device(device, threads)
         self.batch_size = batch_size
         self.encoder = encoder.to(self.device).eval().to(memory_format=torch.channels_last)
 

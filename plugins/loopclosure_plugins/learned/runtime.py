@@ -15,11 +15,16 @@ IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 
 
-def torch_device(device: str | None = None):
-    """The requested torch device, or CUDA when present, else the CPU; threads capped for a shared machine."""
+def torch_device(device: str | None = None, threads: int | None = None):
+    """The requested torch device, or CUDA when present, else the CPU.
+
+    Threads: ``LOOPCLOSURE_TORCH_THREADS`` if set, else ``threads``, else up to 4. Torch's
+    thread count is per process; on a busy machine more threads than free cores make every
+    call wait on the slowest thread, so small models ask for one.
+    """
     import torch
 
-    threads = int(os.environ.get("LOOPCLOSURE_TORCH_THREADS", "0")) or min(4, os.cpu_count() or 1)
+    threads = int(os.environ.get("LOOPCLOSURE_TORCH_THREADS", "0")) or threads or min(4, os.cpu_count() or 1)
     if torch.get_num_threads() != threads:
         torch.set_num_threads(threads)
     if device:
