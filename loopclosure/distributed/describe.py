@@ -94,6 +94,8 @@ def describe_source(source: str, spec: str, batch: int = 32, address: str | None
     if address is not None:
         source = absolute_spec(source)  # a worker's working directory is not the driver's
     frames = open_source(source)
+    if len(frames) == 0:
+        raise InputError(f"{source}: no images to describe")
     plugin = _make_plugin(spec)  # here too: its metric and threshold, and an early error for a bad spec
     if on_start:
         on_start(len(frames))
