@@ -24,11 +24,12 @@ from loopclosure.sim.sequence import SimConfig, SimSequence
 from loopclosure.sim.writer import write_sequence
 
 
-def _rate(fn, indices) -> float:
-    t0 = time.perf_counter()
+def _rate(fn, indices) -> tuple[float, float]:
+    """Frames per second of wall-clock time, and per second of this process's CPU time."""
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in indices:
         fn(i)
-    return len(indices) / (time.perf_counter() - t0)
+    return len(indices) / (time.perf_counter() - t0), len(indices) / (time.process_time() - c0)
 
 
 def main() -> None:
@@ -54,20 +55,27 @@ def main() -> None:
     points = int(seq.scan(0).points.shape[0])
     with tempfile.TemporaryDirectory() as tmp:
         write_seq = SimSequence(SimConfig(frames=args.write_frames, seed=args.seed + 1, width=width, height=height))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         write_sequence(write_seq, Path(tmp), workers=args.workers)
         write_s = time.perf_counter() - t0
+        write_cpu_s = time.process_time() - c0
         disk_mb = sum(f.stat().st_size for f in Path(tmp).rglob("*") if f.is_file()) / 1e6
     result = {
         "size": f"{width}x{height}", "frames": args.frames, "lidar_beams": seq.lidar.beams,
         "lidar_azimuths": seq.lidar.azimuths, "lidar_points_per_scan": points,
         "world_and_trajectory_setup_s": round(setup_s, 3),
-        "camera_fps_first_sight": round(camera_fps, 2), "camera_fps": round(camera_cached_fps, 2),
-        "camera_color_fps": round(color_fps, 2), "lidar_fps": round(lidar_fps, 2),
+        "camera_fps_first_sight": round(camera_fps[0], 2), "camera_fps": round(camera_cached_fps[0], 2),
+        "camera_color_fps": round(color_fps[0], 2), "lidar_fps": round(lidar_fps[0], 2),
+        # per second of CPU time: what one uncontended core gives (wall-clock figures suffer on a shared machine)
+        "camera_fps_per_cpu_s": round(camera_cached_fps[1], 2), "camera_color_fps_per_cpu_s": round(color_fps[1], 2),
+        "lidar_fps_per_cpu_s": round(lidar_fps[1], 2),
         "write_frames": args.write_frames, "write_workers": args.workers, "write_s": round(write_s, 2),
         "write_fps": round(args.write_frames / write_s, 2),
+        "write_fps_per_cpu_s": round(args.write_frames / write_cpu_s, 2) if args.workers == 1 else None,
         "disk_mb_per_frame": round(disk_mb / args.write_frames, 3),
         f"extrapolated_{args.target}_frames_min": round(args.target / (args.write_frames / write_s) / 60, 1),
+        f"extrapolated_{args.target}_frames_min_per_cpu": (round(args.target / (args.write_frames / write_cpu_s) / 60, 1)
+                                                             if args.workers == 1 else None),
         f"extrapolated_{args.target}_frames_disk_gb": round(disk_mb / args.write_frames * args.target / 1e3, 1),
         "load_average_before": round(load_before, 2), "load_average_after": round(os.getloadavg()[0], 2),
         "cpus": os.cpu_count(), "machine": platform.processor() or platform.machine(),

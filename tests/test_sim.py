@@ -151,3 +151,15 @@ def test_facade_textures_have_corners_for_orb() -> None:
     orb = cv2.ORB_create(500)
     assert len(orb.detect(tex.levels[0], None)) > 300
     assert {tx.FACADE, tx.WINDOW}.issubset(set(np.unique(tex.labels).tolist()))
+
+
+@pytest.mark.slow
+def test_st_lucia_length_sequence_is_lazy() -> None:
+    """21,815 frames (St Lucia's length) cost only a trajectory; any frame renders on demand."""
+    s = SimSequence(SimConfig(frames=21815, seed=1, width=64, height=48))
+    assert len(s) == 21815
+    assert s.trajectory.x.nbytes < 1_000_000
+    frame = s[21814]
+    assert frame.image.shape == (48, 64) and frame.timestamp == pytest.approx(2181.4)
+    loops = s.ground_truth_loops()
+    assert sum(bool(r) for r in loops) > 1000

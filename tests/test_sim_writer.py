@@ -102,7 +102,7 @@ def test_sim_command(tmp_path: Path) -> None:
 def test_demo_writes_the_run_folder_with_precision_and_recall(tmp_path: Path) -> None:
     from loopclosure.sim.demo import run_demo
 
-    summary = run_demo(tmp_path, frames=240, width=320, height=240)
+    summary = run_demo(tmp_path, frames=240, width=320, height=240, extras=False)
     for name in ("loops.txt", "img2loc.txt", "frames.jsonl", "summary.json", "config.yaml", "trajectory.png",
                  "groundtruth/loops.txt", "groundtruth/loops.csv", "world.json"):
         assert (tmp_path / name).is_file(), name

@@ -27,7 +27,7 @@ from .world import WorldParams
 DEMO_WORLD = WorldParams(blocks_x=3, blocks_y=3, block_min=30.0, block_max=45.0)
 DEMO_DRIVE = DriveParams(fps=5.0, repeat_probability=0.6, transfer_probability=0.2)
 DEMO_FRAMES = 400
-DEMO_SEED = 1
+DEMO_SEED = 2
 MARGIN = 0  # the ground truth comes from exact poses: no tolerance around it
 
 

@@ -82,8 +82,8 @@ class TextureBank:
         slab = int(0.6 * FINE_PX_PER_M)
         joints = ((yy % slab) == 0) | ((xx % slab) == 0)
         shade = rng_for(world.seed, 51).uniform(-0.15, 0.15, (n // slab + 1, n // slab + 1))[yy // slab, xx // slab]
-        self.pavers = (np.where(joints, -0.5, shade) + 0.2 * self.fine[:n, :n] if n <= self.fine.shape[0]
-                       else np.where(joints, -0.5, shade)).astype(np.float32)
+        grain = self.fine[np.arange(n) % self.fine.shape[0]][:, np.arange(n) % self.fine.shape[1]]
+        self.pavers = (np.where(joints, -0.5, shade) + 0.2 * grain).astype(np.float32)
         self.street_x = _street_lut(world.street_x)
         self.street_y = _street_lut(world.street_y)
 

@@ -178,10 +178,12 @@ def drive(world: World, frames: int, seed: int, params: DriveParams | None = Non
     cruise = p.max_speed * (0.8 + 0.2 * value_noise(s, np.ones_like(s), 120.0, seed + 1))
     v = np.minimum(cruise, np.sqrt(p.lateral_accel / np.maximum(kappa, 1e-6)))
     v[0] = 0.5
-    for i in range(1, len(v)):  # acceleration limit forwards, braking limit backwards
-        v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + 2 * p.accel * ds))
-    for i in range(len(v) - 2, -1, -1):
-        v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2 * p.decel * ds))
+    # acceleration limit forwards, braking limit backwards: v[i]^2 <= v[i-1]^2 + 2 a ds is a running
+    # minimum of v[k]^2 + 2 a ds (i - k) over k <= i
+    k = np.arange(len(v))
+    w = np.minimum.accumulate(v * v - 2 * p.accel * ds * k) + 2 * p.accel * ds * k
+    w = (np.minimum.accumulate(w[::-1] - 2 * p.decel * ds * k) + 2 * p.decel * ds * k)[::-1]
+    v = np.sqrt(w)
     t_path = np.concatenate([[0.0], np.cumsum(ds / (0.5 * (v[1:] + v[:-1])))])
     t = np.arange(frames) / p.fps
     if t[-1] > t_path[-1]:
