@@ -79,6 +79,8 @@ def test_pr_curve_and_recall_at_full_precision_exact():
     best, t = curve.recall_at_full_precision()
     assert best == pytest.approx(0.25) and t == 80
     assert curve.rows()[-1]["precision"] is None
+    only_wrong = pr_curve([None] * 29 + [1], [0] * 29 + [50], gt, margin=0)
+    assert only_wrong.recall_at_full_precision() == (0.0, None)
 
 
 def test_fplc_counts_proposed_locations_without_a_true_match():

@@ -92,12 +92,15 @@ class PRCurve:
         return np.where(pos > 0, self.tp / np.maximum(pos, 1), 0.0)
 
     def recall_at_full_precision(self) -> tuple[float, int | None]:
-        """The best recall with zero false positives, and the smallest threshold that gives it."""
+        """The best recall with zero false positives, and the smallest threshold that gives it
+        (None when no threshold detects a true loop without a false one)."""
         ok = self.fp == 0
         if not ok.any():
             return 0.0, None
         rec = np.where(ok, self.recall, -1.0)
         best = float(rec.max())
+        if best <= 0.0:  # only "detect nothing" is free of false positives: no threshold to recommend
+            return 0.0, None
         k = int(np.flatnonzero(rec == best)[0])  # thresholds ascend: the least strict one
         return best, int(self.thresholds[k])
 
