@@ -62,7 +62,8 @@ def score_step(ctx: DemoContext) -> dict:
     truth = GroundTruth.from_rows(ctx.ground_truth, n=len(ctx.sequence), source="simulated poses")
     counts = evaluate_loops(ctx.run.loops(), truth, margin=MARGIN)
     return {"precision": counts.precision, "recall": counts.recall, "tp": counts.tp, "fp": counts.fp,
-            "fn": counts.fn, "tn": counts.tn, "margin": MARGIN, "ground_truth_queries": counts.tp + counts.fn}
+            "fn": counts.fn, "tn": counts.tn, "margin": MARGIN, "ground_truth_queries": counts.tp + counts.fn,
+            "ground_truth": dict(ctx.criterion.__dict__)}
 
 
 def plot_step(ctx: DemoContext) -> dict:
