@@ -50,7 +50,7 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def demo(
         out: Path = typer.Option(..., "--out", "-o", help="run folder to write"),
-        frames: Optional[int] = typer.Option(None, "--frames", "-n", min=50, help="frames to generate [default: 700]"),
+        frames: Optional[int] = typer.Option(None, "--frames", "-n", min=50, help="frames to generate (5 Hz) [default: 400]"),
         seed: Optional[int] = typer.Option(None, "--seed", help="world seed [default: the demo's]"),
         size: str = typer.Option("640x480", "--size", help="camera image size WIDTHxHEIGHT"),
         set_: Optional[List[str]] = typer.Option(None, "--set", help="override a detector key, e.g. --set t_inliers=60"),
