@@ -14,30 +14,15 @@ import numpy as np
 
 from loopclosure import hookimpl
 
-
-class _Growable:
-    """An append-only int array with amortised O(1) growth."""
-
-    def __init__(self, dtype=np.int64) -> None:
-        self.data = np.zeros(1024, dtype=dtype)
-        self.size = 0
-
-    def extend(self, values: np.ndarray) -> None:
-        need = self.size + values.size
-        if need > self.data.size:
-            grown = np.zeros(max(need, 2 * self.data.size), dtype=self.data.dtype)
-            grown[: self.size] = self.data[: self.size]
-            self.data = grown
-        self.data[self.size:need] = values
-        self.size = need
-
-    @property
-    def view(self) -> np.ndarray:
-        return self.data[: self.size]
+from .binary_postings import Postings
 
 
 class InvertedBinaryIndex:
-    """Words (merged binary descriptors) in a faiss binary index, with (word, image) postings and TF-IDF votes."""
+    """Words (merged binary descriptors) in a brute-force faiss binary index, with postings and TF-IDF votes.
+
+    Every add and search compares with every word of the location: exact, and linear in the
+    location's size (``obindex-ivf`` is the sub-linear variant).
+    """
 
     def __init__(self, merge_distance: int = 40, max_distance: int = 80) -> None:
         if merge_distance < 0 or max_distance < 1:
@@ -46,9 +31,7 @@ class InvertedBinaryIndex:
         self.max_distance = max_distance
         self._words = None  # faiss.IndexBinaryFlat, built on the first add (descriptor size known then)
         self._images: list[int] = []
-        self._pair_word = _Growable()
-        self._pair_image = _Growable()  # local image position, 0..len(images)-1
-        self._df = np.zeros(0, dtype=np.int64)  # images per word
+        self._postings = Postings()
 
     def __len__(self) -> int:
         return len(self._images)
@@ -57,18 +40,20 @@ class InvertedBinaryIndex:
     def words(self) -> int:
         return 0 if self._words is None else int(self._words.ntotal)
 
+    @property
+    def nbytes(self) -> int:
+        """Approximate memory held: word codes and postings."""
+        return self.words * (0 if self._words is None else self._words.code_size) + self._postings.nbytes
+
     def add(self, image: int, descriptors: np.ndarray) -> None:
         import faiss
 
         descriptors = np.ascontiguousarray(descriptors, dtype=np.uint8)
         if self._words is None:
             self._words = faiss.IndexBinaryFlat(descriptors.shape[1] * 8)
-        local = len(self._images)
         self._images.append(image)
-        if descriptors.shape[0] == 0:
-            return
         word_ids = np.full(descriptors.shape[0], -1, dtype=np.int64)
-        if self._words.ntotal:
+        if self._words.ntotal and descriptors.shape[0]:
             dist, nearest = self._words.search(descriptors, 1)
             close = dist[:, 0] <= self.merge_distance
             word_ids[close] = nearest[close, 0]
@@ -77,11 +62,8 @@ class InvertedBinaryIndex:
             start = self._words.ntotal
             self._words.add(descriptors[fresh])
             word_ids[fresh] = np.arange(start, start + int(fresh.sum()))
-            self._df = np.concatenate([self._df, np.zeros(int(fresh.sum()), np.int64)])
-        unique = np.unique(word_ids)
-        self._df[unique] += 1
-        self._pair_word.extend(unique)
-        self._pair_image.extend(np.full(unique.size, local, dtype=np.int64))
+            self._postings.new_words(int(fresh.sum()))
+        self._postings.add_image(word_ids)
 
     def search(self, descriptors: np.ndarray, ratio: float) -> dict[int, float]:
         if self._words is None or self._words.ntotal == 0 or descriptors.shape[0] == 0:
@@ -89,18 +71,31 @@ class InvertedBinaryIndex:
         descriptors = np.ascontiguousarray(descriptors, dtype=np.uint8)
         k = 2 if self._words.ntotal >= 2 else 1
         dist, nearest = self._words.search(descriptors, k)
-        good = dist[:, 0] <= self.max_distance
-        if k == 2:
-            good &= dist[:, 0] < ratio * dist[:, 1]
-        if not good.any():
-            return {}
-        votes = np.bincount(nearest[good, 0], minlength=self._df.size).astype(np.float64)
-        idf = np.log(len(self._images) / np.maximum(self._df, 1))
-        pair_word = self._pair_word.view
-        weights = votes[pair_word] * idf[pair_word]
-        scores = np.bincount(self._pair_image.view, weights=weights, minlength=len(self._images))
-        hit = np.flatnonzero(scores > 0)
-        return {self._images[i]: float(scores[i]) for i in hit}
+        return scores_by_image(self._postings, self._images, dist, nearest, self.max_distance, ratio)
+
+
+def ratio_test(dist: np.ndarray, nearest: np.ndarray, max_distance: int, ratio: float) -> np.ndarray:
+    """Rows whose nearest word is within ``max_distance`` and ``ratio`` times closer than the second.
+
+    With a single neighbour (a one-word location, or an approximate search that found one) the
+    ratio test cannot apply and the distance bound alone decides.
+    """
+    good = (nearest[:, 0] >= 0) & (dist[:, 0] <= max_distance)
+    if dist.shape[1] >= 2:
+        second = nearest[:, 1] >= 0
+        good &= ~second | (dist[:, 0] < ratio * dist[:, 1])
+    return good
+
+
+def scores_by_image(postings: Postings, images: list[int], dist: np.ndarray, nearest: np.ndarray,
+                    max_distance: int, ratio: float) -> dict[int, float]:
+    """The TF-IDF score of every image that got a vote, keyed by the caller's image id."""
+    good = ratio_test(dist, nearest, max_distance, ratio)
+    if not good.any():
+        return {}
+    scores = postings.score(nearest[good, 0])
+    hit = np.flatnonzero(scores > 0)
+    return dict(zip(np.asarray(images)[hit].tolist(), scores[hit].tolist()))
 
 
 class BruteForceMatcher:

@@ -1,0 +1,96 @@
+"""Coarse binary centroids for the IVF word index: loading the shipped set, and training a new one.
+
+The shipped set (``binary_centroids_orb1024.npz``) holds 1,024 centroids of 256-bit ORB
+descriptors, trained with faiss's binary k-means (fixed seed) on frames of the synthetic world
+(seed 1001, a world no benchmark or test uses), so it is redistributable and reproducible:
+
+    python -m loopclosure_plugins.binary_centroids --out plugins/loopclosure_plugins/binary_centroids_orb1024.npz
+
+Any partition of the descriptor space is a valid coarse quantizer: other 256-bit descriptors
+(BRIEF, BEBLID, LATCH) work with these centroids, only with less even lists; search with
+``nprobe == nlist`` is exact whatever the centroids.
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+from pathlib import Path
+
+import numpy as np
+
+SHIPPED = {"orb1024": Path(__file__).with_name("binary_centroids_orb1024.npz")}
+_LOADED: dict[str, np.ndarray] = {}
+_LOCK = threading.Lock()
+
+
+def load_centroids(name: str) -> np.ndarray:
+    """The centroids (nlist x bytes, uint8) of a shipped set by name, or of an ``.npz`` file by path."""
+    from loopclosure.errors import PluginError
+
+    path = SHIPPED.get(name, Path(name))
+    with _LOCK:
+        if name not in _LOADED:
+            try:
+                with np.load(path) as data:
+                    centroids = np.ascontiguousarray(data["centroids"], dtype=np.uint8)
+            except (OSError, KeyError, ValueError) as exc:
+                raise PluginError(f"index plugin 'obindex-ivf': cannot read centroids {name!r} ({path}): {exc}") from None
+            if centroids.ndim != 2 or centroids.shape[0] < 1:
+                raise PluginError(f"index plugin 'obindex-ivf': centroids {path} must be an nlist x bytes array")
+            _LOADED[name] = centroids
+        return _LOADED[name]
+
+
+def train_centroids(descriptors: np.ndarray, nlist: int, seed: int = 1234, iterations: int = 10) -> np.ndarray:
+    """Binary k-means (faiss) of ``descriptors`` into ``nlist`` centroids, deterministic for a seed."""
+    import faiss
+
+    descriptors = np.ascontiguousarray(descriptors, dtype=np.uint8)
+    bits = descriptors.shape[1] * 8
+    clustering = faiss.Clustering(bits, nlist)
+    clustering.seed = seed
+    clustering.niter = iterations
+    clustering.max_points_per_centroid = 256
+    # k-means on the bits as floats in {-1, +1}: the binarised centroids are then Hamming centroids
+    floats = np.unpackbits(descriptors, axis=1).astype(np.float32) * 2.0 - 1.0
+    index = faiss.IndexFlatL2(bits)
+    clustering.train(floats, index)
+    centres = faiss.vector_to_array(clustering.centroids).reshape(nlist, bits)
+    return np.packbits(centres > 0, axis=1)
+
+
+def synthetic_descriptors(frames: int, seed: int, step: int, features: str = "orb") -> np.ndarray:
+    """Local descriptors of every ``step``-th frame of a synthetic drive (no external data needed)."""
+    from loopclosure import plugins
+    from loopclosure.sim.sequence import SimConfig, SimSequence
+
+    seq = SimSequence(SimConfig(frames=frames, seed=seed))
+    extractor = plugins.create("features", features)
+    return np.concatenate([extractor.extract(seq[i].image).descriptors for i in range(0, frames, step)])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description="Train coarse binary centroids on a synthetic drive.")
+    ap.add_argument("--out", type=Path, required=True, help=".npz file to write")
+    ap.add_argument("--features", default="orb")
+    ap.add_argument("--nlist", type=int, default=1024)
+    ap.add_argument("--frames", type=int, default=3000, help="length of the synthetic drive")
+    ap.add_argument("--step", type=int, default=30, help="use every step-th frame")
+    ap.add_argument("--world-seed", type=int, default=1001)
+    args = ap.parse_args()
+    from loopclosure.io import atomic_write_bytes
+    import io
+
+    descriptors = synthetic_descriptors(args.frames, args.world_seed, args.step, args.features)
+    centroids = train_centroids(descriptors, args.nlist)
+    buffer = io.BytesIO()
+    np.savez(buffer, centroids=centroids, features=args.features, world_seed=args.world_seed,
+             frames=args.frames, step=args.step, training_descriptors=len(descriptors))
+    atomic_write_bytes(args.out, buffer.getvalue())
+    print(f"{args.out}: {centroids.shape[0]} centroids of {centroids.shape[1] * 8} bits "
+          f"from {len(descriptors)} {args.features} descriptors")
+
+
+if __name__ == "__main__":
+    main()

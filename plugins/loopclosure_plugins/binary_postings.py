@@ -1,0 +1,90 @@
+"""Word -> image postings with TF-IDF voting, shared by the binary index plugins.
+
+Postings are singly linked lists in flat arrays (one ``next`` pointer per (word, image) pair,
+one ``head`` per word), so adding an image is O(its words) and scoring touches only the
+postings of the words a query voted for, never every pair of the location: the cost of a
+search does not grow with the number of images a location holds, only with the votes cast.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class Growable:
+    """An append-only 1-D array with amortised O(1) growth."""
+
+    def __init__(self, dtype=np.int32, fill: int = 0) -> None:
+        self.data = np.full(1024, fill, dtype=dtype)
+        self.fill = fill
+        self.size = 0
+
+    def extend(self, values: np.ndarray | int, count: int | None = None) -> None:
+        n = int(np.size(values)) if count is None else count
+        need = self.size + n
+        if need > self.data.size:
+            grown = np.full(max(need, 2 * self.data.size), self.fill, dtype=self.data.dtype)
+            grown[: self.size] = self.data[: self.size]
+            self.data = grown
+        self.data[self.size:need] = values
+        self.size = need
+
+    @property
+    def view(self) -> np.ndarray:
+        return self.data[: self.size]
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.data.nbytes)
+
+
+class Postings:
+    """Which local images hold each word, and the TF-IDF score of a set of word votes."""
+
+    def __init__(self) -> None:
+        self.images = 0  # local images 0..images-1
+        self.df = Growable(np.int32)  # images per word
+        self.head = Growable(np.int32, fill=-1)  # newest pair of each word, -1 for none
+        self.pair_image = Growable(np.int32)
+        self.pair_next = Growable(np.int32, fill=-1)  # the word's previous pair
+
+    @property
+    def words(self) -> int:
+        return self.df.size
+
+    def new_words(self, count: int) -> None:
+        self.df.extend(0, count)
+        self.head.extend(-1, count)
+
+    def add_image(self, word_ids: np.ndarray) -> None:
+        """Record that the next local image holds ``word_ids`` (repeats are counted once)."""
+        local = self.images
+        self.images += 1
+        unique = np.unique(word_ids)
+        if unique.size == 0:
+            return
+        start = self.pair_image.size
+        pairs = np.arange(start, start + unique.size, dtype=np.int32)
+        self.pair_image.extend(local, unique.size)
+        self.pair_next.extend(self.head.data[unique])
+        self.head.data[unique] = pairs
+        self.df.data[unique] += 1
+
+    def score(self, voted_words: np.ndarray) -> np.ndarray:
+        """Score per local image: sum over the query's votes of the voted word's IDF, for every image holding it."""
+        words, votes = np.unique(voted_words, return_counts=True)
+        weight = votes * np.log(self.images / np.maximum(self.df.data[words], 1))
+        scores = np.zeros(self.images, dtype=np.float64)
+        pair = self.head.data[words]
+        nxt = self.pair_next.data
+        img = self.pair_image.data
+        while pair.size:  # walk all voted words' lists at once; one step per posting depth
+            np.add.at(scores, img[pair], weight)
+            pair = nxt[pair]
+            keep = pair >= 0
+            pair, weight = pair[keep], weight[keep]
+        return scores
+
+    @property
+    def nbytes(self) -> int:
+        return self.df.nbytes + self.head.nbytes + self.pair_image.nbytes + self.pair_next.nbytes

@@ -1,0 +1,151 @@
+"""A sub-linear variant of the inverted binary index: words in a faiss ``IndexBinaryIVF`` per location.
+
+Every location's word index shares one coarse quantizer (fixed, shipped centroids; see
+``binary_centroids``), so a query image's descriptors are assigned to their ``nprobe``
+nearest centroids once per frame and that assignment is reused by every location searched
+and by the merge step when the image is added (``search_preassigned``). A search then
+compares each descriptor only with the words in its ``nprobe`` lists: about nprobe / nlist
+of the location's words instead of all of them.
+
+Semantics are those of ``obindex`` (merge within ``merge_distance`` bits, ratio test on the
+two nearest words, TF-IDF votes) with the nearest words found among the probed lists: exact
+with ``nprobe == nlist``, approximate otherwise. Everything is deterministic: the centroids
+are fixed data, assignment and list scans do not depend on the thread count, and a map
+rebuilt by re-adding its images in order gets the same lists bit for bit.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from loopclosure import hookimpl
+from loopclosure.errors import PluginError
+
+from .binary_centroids import load_centroids
+from .binary_index import scores_by_image
+from .binary_postings import Postings
+
+
+class SharedQuantizer:
+    """A coarse quantizer over fixed centroids that remembers the assignment of the last array it saw.
+
+    The detector hands the same descriptor array to every location it searches in a frame and
+    then to the index it adds the image to; remembering one assignment (checked by content,
+    not only identity) makes the quantizer's cost once per frame instead of once per location.
+    """
+
+    def __init__(self, centroids: np.ndarray) -> None:
+        import faiss
+
+        self.centroids = centroids
+        self.nlist, self.code_size = centroids.shape
+        self.index = faiss.IndexBinaryFlat(self.code_size * 8)
+        self.index.add(centroids)
+        self._lock = threading.Lock()
+        self._last: tuple[np.ndarray, int, np.ndarray, np.ndarray] | None = None
+
+    def assign(self, descriptors: np.ndarray, nprobe: int) -> tuple[np.ndarray, np.ndarray]:
+        """(distances, lists) of each descriptor's ``nprobe`` nearest centroids."""
+        with self._lock:
+            last = self._last
+            if (last is not None and last[1] == nprobe and last[0].shape == descriptors.shape
+                    and np.array_equal(last[0], descriptors)):
+                return last[2], last[3]
+            dist, lists = self.index.search(descriptors, nprobe)
+            self._last = (descriptors.copy(), nprobe, dist, lists)
+            return dist, lists
+
+
+_QUANTIZERS: dict[str, SharedQuantizer] = {}
+_QUANTIZERS_LOCK = threading.Lock()
+
+
+def shared_quantizer(name: str) -> SharedQuantizer:
+    """One quantizer per centroid set and process, shared by every index built with it."""
+    with _QUANTIZERS_LOCK:
+        if name not in _QUANTIZERS:
+            _QUANTIZERS[name] = SharedQuantizer(load_centroids(name))
+        return _QUANTIZERS[name]
+
+
+class IVFBinaryIndex:
+    """Merged binary words in inverted lists over shared coarse centroids, with postings and TF-IDF votes."""
+
+    def __init__(self, merge_distance: int = 40, max_distance: int = 80, nprobe: int = 16,
+                 centroids: str = "orb1024") -> None:
+        if merge_distance < 0 or max_distance < 1:
+            raise ValueError("merge_distance must be >= 0 and max_distance >= 1")
+        self.quantizer = shared_quantizer(centroids)
+        if not 1 <= nprobe <= self.quantizer.nlist:
+            raise ValueError(f"nprobe must be in [1, {self.quantizer.nlist}] (the number of centroids)")
+        self.merge_distance = merge_distance
+        self.max_distance = max_distance
+        self.nprobe = nprobe
+        self.centroids = centroids
+        self._words = None  # faiss.IndexBinaryIVF, built on the first add
+        self._images: list[int] = []
+        self._postings = Postings()
+
+    def __len__(self) -> int:
+        return len(self._images)
+
+    @property
+    def words(self) -> int:
+        return 0 if self._words is None else int(self._words.ntotal)
+
+    @property
+    def nbytes(self) -> int:
+        """Approximate memory held: word codes and ids in the lists, and postings."""
+        return self.words * (self.quantizer.code_size + 8) + self._postings.nbytes
+
+    def _checked(self, descriptors: np.ndarray) -> np.ndarray:
+        descriptors = np.ascontiguousarray(descriptors, dtype=np.uint8)
+        if descriptors.ndim != 2 or descriptors.shape[1] != self.quantizer.code_size:
+            raise PluginError(
+                f"index plugin 'obindex-ivf': descriptors of {descriptors.shape[-1]} bytes, but centroids "
+                f"{self.centroids!r} are {self.quantizer.code_size} bytes; pass index.options.centroids "
+                "trained for these features (python -m loopclosure_plugins.binary_centroids)")
+        return descriptors
+
+    def _nearest(self, descriptors: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        centroid_dist, lists = self.quantizer.assign(descriptors, self.nprobe)
+        return self._words.search_preassigned(descriptors, k, lists, centroid_dist)
+
+    def add(self, image: int, descriptors: np.ndarray) -> None:
+        import faiss
+
+        descriptors = self._checked(descriptors)
+        if self._words is None:
+            self._words = faiss.IndexBinaryIVF(self.quantizer.index, self.quantizer.code_size * 8,
+                                               self.quantizer.nlist)
+            self._words.own_fields = False  # the quantizer is shared; self.quantizer keeps it alive
+            self._words.nprobe = self.nprobe
+        self._images.append(image)
+        word_ids = np.full(descriptors.shape[0], -1, dtype=np.int64)
+        if self._words.ntotal and descriptors.shape[0]:
+            dist, nearest = self._nearest(descriptors, 1)
+            close = (nearest[:, 0] >= 0) & (dist[:, 0] <= self.merge_distance)
+            word_ids[close] = nearest[close, 0]
+        fresh = word_ids < 0
+        if fresh.any():
+            start = self._words.ntotal
+            ids = np.arange(start, start + int(fresh.sum()), dtype=np.int64)
+            self._words.add_with_ids(np.ascontiguousarray(descriptors[fresh]), ids)
+            word_ids[fresh] = ids
+            self._postings.new_words(ids.size)
+        self._postings.add_image(word_ids)
+
+    def search(self, descriptors: np.ndarray, ratio: float) -> dict[int, float]:
+        if self._words is None or self._words.ntotal == 0 or descriptors.shape[0] == 0:
+            return {}
+        descriptors = self._checked(descriptors)
+        dist, nearest = self._nearest(descriptors, 2 if self._words.ntotal >= 2 else 1)
+        return scores_by_image(self._postings, self._images, dist, nearest, self.max_distance, ratio)
+
+
+@hookimpl
+def register_indexes(register):
+    register("obindex-ivf", IVFBinaryIndex,
+             "obindex with words in faiss IVF lists over shared fixed centroids: sub-linear search (nprobe of 1024 lists)")

@@ -1,0 +1,147 @@
+"""The IVF word index: same semantics as obindex, exact at nprobe = nlist, deterministic, incremental."""
+
+import faiss
+import numpy as np
+import pytest
+
+from loopclosure import plugins
+from loopclosure.errors import PluginError
+from loopclosure_plugins.binary_postings import Postings
+from loopclosure_plugins.ivf_index import shared_quantizer
+
+NLIST = shared_quantizer("orb1024").nlist
+
+
+def random_descriptors(rng, n: int) -> np.ndarray:
+    return rng.integers(0, 256, (n, 32), dtype=np.uint8)
+
+
+def flip_bits(rng, d: np.ndarray, bits: int) -> np.ndarray:
+    """Each descriptor with ``bits`` random bits flipped: the same corner seen again."""
+    out = np.unpackbits(d, axis=1)
+    for row in out:
+        row[rng.choice(256, bits, replace=False)] ^= 1
+    return np.packbits(out, axis=1)
+
+
+def sequence(seed: int, images: int = 12, per_image: int = 150):
+    """Images that re-observe the previous image's corners (with noise) and see some new ones."""
+    rng = np.random.default_rng(seed)
+    out, current = [], random_descriptors(rng, per_image)
+    for _ in range(images):
+        out.append(current)
+        keep = flip_bits(rng, current[: per_image // 2], 6)
+        current = np.concatenate([keep, random_descriptors(rng, per_image - keep.shape[0])])
+    return out, rng
+
+
+def build(name: str, images, **options):
+    index = plugins.create("index", name, **options)
+    for i, d in enumerate(images):
+        index.add(100 + i, d)
+    return index
+
+
+def test_exact_when_every_list_is_probed_equals_the_flat_index():
+    images, rng = sequence(1)
+    flat = build("obindex", images)
+    ivf = build("obindex-ivf", images, nprobe=NLIST)
+    assert ivf.words == flat.words  # the same merges
+    for q in [flip_bits(rng, images[3], 10), flip_bits(rng, images[9][:80], 4), random_descriptors(rng, 100)]:
+        a, b = flat.search(q, 0.8), ivf.search(q, 0.8)
+        assert a.keys() == b.keys()
+        assert all(a[k] == pytest.approx(b[k], rel=1e-12) for k in a)
+
+
+def test_approximate_search_finds_the_revisited_image():
+    images, rng = sequence(2, images=20)
+    ivf = build("obindex-ivf", images, nprobe=16)
+    scores = ivf.search(flip_bits(rng, images[7], 8), 0.8)
+    best = max(scores, key=scores.get)
+    assert best in (106, 107, 108)  # image 7, or a neighbour sharing half its corners
+    assert scores[107] > 3 * max(s for i, s in scores.items() if abs(i - 107) > 1)
+
+
+def test_ratio_test_rejects_ambiguous_words():
+    rng = np.random.default_rng(3)
+    base = random_descriptors(rng, 50)
+    index = plugins.create("index", "obindex-ivf", nprobe=NLIST, merge_distance=0)
+    index.add(0, base)
+    index.add(1, flip_bits(rng, base, 2))  # two near-equal words per corner (no merging)
+    assert index.words == 100
+    query = flip_bits(rng, base, 10)  # 10 bits from one word, 8 to 12 from its twin: d1 / d2 >= 0.8
+    assert index.search(query, 0.8) == {}
+    lone = plugins.create("index", "obindex-ivf", nprobe=NLIST)
+    lone.add(0, base)
+    lone.add(1, random_descriptors(rng, 50))  # an unrelated image, so that base's words have IDF > 0
+    assert set(lone.search(query, 0.8)) == {0}
+
+
+def test_incremental_adds_equal_a_rebuild_and_votes_only_for_searched_words():
+    images, rng = sequence(4)
+    grown = plugins.create("index", "obindex-ivf")
+    query = flip_bits(rng, images[2], 8)
+    for i, d in enumerate(images):
+        grown.add(i, d)
+        if i == 5:
+            early = grown.search(query, 0.8)
+            assert set(early) <= set(range(6))
+    rebuilt = build("obindex-ivf", images)
+    late = grown.search(query, 0.8)
+    assert late == {k - 100: v for k, v in rebuilt.search(query, 0.8).items()}
+    assert len(grown) == len(images) and grown.words == rebuilt.words
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_deterministic_whatever_the_thread_count(threads):
+    images, rng = sequence(5)
+    query = flip_bits(rng, images[6], 9)
+    before = faiss.omp_get_max_threads()
+    try:
+        faiss.omp_set_num_threads(1)
+        reference = build("obindex-ivf", images).search(query, 0.8)
+        faiss.omp_set_num_threads(threads)
+        again = build("obindex-ivf", images).search(query, 0.8)
+    finally:
+        faiss.omp_set_num_threads(before)
+    assert again == reference and reference
+
+
+def test_shared_quantizer_assignment_is_reused_only_for_equal_arrays():
+    q = shared_quantizer("orb1024")
+    rng = np.random.default_rng(6)
+    a = random_descriptors(rng, 20)
+    d1, l1 = q.assign(a, 4)
+    b = a.copy()
+    b[0, 0] ^= 0xFF
+    d2, l2 = q.assign(b, 4)
+    ref_d, ref_l = q.index.search(b, 4)
+    assert np.array_equal(l2, ref_l) and np.array_equal(d2, ref_d)
+    assert np.array_equal(q.assign(a, 4)[1], l1)
+
+
+def test_wrong_descriptor_size_and_bad_options_are_clear_errors():
+    index = plugins.create("index", "obindex-ivf")
+    with pytest.raises(PluginError, match="centroids"):
+        index.add(0, np.zeros((5, 64), np.uint8))
+    with pytest.raises(PluginError, match="nprobe"):
+        plugins.create("index", "obindex-ivf", nprobe=NLIST + 1)
+    with pytest.raises(PluginError, match="cannot read centroids"):
+        plugins.create("index", "obindex-ivf", centroids="/nonexistent/centroids.npz")
+
+
+def test_postings_score_equals_tf_idf_over_all_pairs():
+    rng = np.random.default_rng(7)
+    p = Postings()
+    holdings = []
+    for _ in range(30):
+        p.new_words(5) if p.words < 60 else None
+        words = rng.integers(0, p.words, 12)
+        holdings.append(np.unique(words))
+        p.add_image(words)
+    votes = rng.integers(0, p.words, 40)
+    df = np.array([sum(w in h for h in holdings) for w in range(p.words)])
+    counts = np.bincount(votes, minlength=p.words)
+    idf = np.log(len(holdings) / np.maximum(df, 1))
+    expected = np.array([sum(counts[w] * idf[w] for w in h) for h in holdings])
+    assert np.allclose(p.score(votes), expected)
