@@ -117,8 +117,11 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "slam_robustness.json")
     ap.add_argument("--datasets", nargs="*", default=None, help="subset of: ring ringCity manhattan sphere2500")
     ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--gnc-max-nodes", type=int, default=2500,
+                    help="skip GNC on larger graphs (each GNC step is a full LM solve: minutes there)")
     args = ap.parse_args()
     rows = []
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     for name, (path, gt, is3d) in datasets().items():
         if args.datasets and name not in args.datasets:
             continue
@@ -130,6 +133,8 @@ def main() -> None:
             for seed in range(args.seeds if fraction else 1):
                 spoiled = loops + false_loops(loops, n, fraction, is3d, np.random.default_rng(seed))
                 for kernel in METHODS:
+                    if kernel == "gnc" and n > args.gnc_max_nodes:
+                        continue
                     t0 = time.perf_counter()
                     values = solve(build(odometry, spoiled, kernel, is3d), initial, kernel, len(odometry))
                     row = {"dataset": name, "nodes": n, "loops": len(loops), "outlier_fraction": fraction,
@@ -138,9 +143,16 @@ def main() -> None:
                            "seconds": round(time.perf_counter() - t0, 3)}
                     rows.append(row)
                     print(json.dumps(row), flush=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"protocol": __doc__.strip().splitlines()[0], "rows": rows}, indent=1) + "\n")
+                    write(args.out, rows)  # after every solve, so a long run keeps what it measured
+    write(args.out, rows)
     print(table(rows))
+
+
+def write(path: Path, rows: list[dict]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"protocol": __doc__.strip().splitlines()[0], "rows": rows,
+                               "table": table(rows)}, indent=1) + "\n")
+    tmp.replace(path)
 
 
 def table(rows: list[dict]) -> str:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from loopclosure_slam.constraints import LoopConstraint, adjoint, point_to_point_hessian, skew
+from loopclosure_slam.constraints import LoopConstraint, adjoint, point_to_plane_hessian, skew
 from loopclosure_slam.epipolar import camera_motion
 from loopclosure_slam.geometry import (align_rigid, ate_rmse, change_frame, invert, make_pose, orthonormalize,
                                        pose_error, relative, transform_points)
@@ -26,11 +26,30 @@ def test_adjoint_matches_gtsam():
         assert np.allclose(adjoint(T), gtsam.Pose3(T).AdjointMap(), atol=1e-9)
 
 
-def test_hessian_closed_form_matches_per_point_sum():
+def test_point_to_plane_jacobian_matches_numeric_derivative():
     rng = np.random.default_rng(1)
-    pts = rng.normal(0, 10, (50, 3))
-    H = sum(np.hstack([-skew(p), np.eye(3)]).T @ np.hstack([-skew(p), np.eye(3)]) for p in pts)
-    assert np.allclose(point_to_point_hessian(pts), H)
+    T = random_pose(rng)
+    p, n, q = rng.normal(0, 10, 3), rng.normal(0, 1, 3), rng.normal(0, 10, 3)
+    n /= np.linalg.norm(n)  # target-frame normal
+
+    def residual(xi):
+        return n @ (transform_points(T @ gtsam.Pose3.Expmap(xi).matrix(), p[None])[0] - q)
+
+    numeric = np.array([(residual(e * 1e-6) - residual(-e * 1e-6)) / 2e-6 for e in np.eye(6)])
+    H = point_to_plane_hessian(p[None], (n @ T[:3, :3])[None])
+    assert np.allclose(H, np.outer(numeric, numeric), rtol=1e-4, atol=1e-6)
+
+
+def test_corridor_leaves_along_track_unconstrained():
+    """Two facades and a road parallel to x: the Hessian has no information on x translation."""
+    rng = np.random.default_rng(2)
+    x = rng.uniform(-50, 50, 300)
+    walls = np.column_stack([x, np.where(rng.random(300) < 0.5, -8.0, 8.0), rng.uniform(-1.7, 3, 300)])
+    road = np.column_stack([rng.uniform(-50, 50, 300), rng.uniform(-8, 8, 300), np.full(300, -1.7)])
+    normals = np.vstack([np.tile([0, 1.0, 0], (300, 1)), np.tile([0, 0, 1.0], (300, 1))])
+    H = point_to_plane_hessian(np.vstack([walls, road]), normals)
+    assert abs(H[3, 3]) < 1e-9  # tx
+    assert H[4, 4] > 100 and H[5, 5] > 100  # ty, tz
 
 
 def test_inverse_constraint_moves_pose_and_information():
@@ -121,3 +140,21 @@ def test_ate_is_invariant_to_a_rigid_motion_and_measures_noise():
     assert 0.12 < ate_rmse(noisy, traj) < 0.2  # sqrt(3) * 0.1 minus what alignment absorbs
     T = align_rigid(moved, traj)
     assert np.allclose(transform_points(T, moved), traj, atol=1e-9)
+
+
+def test_translation_direction_check():
+    from loopclosure_slam.constraints import RegistrationParams, RegistrationResult, verify_registration
+
+    params = RegistrationParams()
+    good = RegistrationResult(make_pose(t=[2.0, 0.2, 0]), overlap=0.8, inliers=1000, rmse_m=0.1,
+                              fixed_point_shift=(0.0, 0.0), information=np.eye(6))
+    assert verify_registration(good, np.eye(3), params, direction=np.array([1.0, 0, 0])) is None
+    reason = verify_registration(good, np.eye(3), params, direction=np.array([0, 1.0, 0]))
+    assert reason and "direction" in reason
+    short = RegistrationResult(make_pose(t=[0.1, 0, 0]), 0.8, 1000, 0.1, (0.0, 0.0), np.eye(6))
+    assert verify_registration(short, np.eye(3), params, direction=np.array([0, 1.0, 0])) is None  # too short to tell
+    turned = RegistrationResult(make_pose(Rotation.from_euler("z", 30, degrees=True).as_matrix()), 0.8, 1000, 0.1,
+                                (0.0, 0.0), np.eye(6))
+    assert "rotation disagrees" in verify_registration(turned, np.eye(3), params)
+    unconverged = RegistrationResult(np.eye(4), 0.8, 1000, 0.1, (0.3, 0.0), np.eye(6))
+    assert "did not converge" in verify_registration(unconverged, None, params)

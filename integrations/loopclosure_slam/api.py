@@ -118,8 +118,11 @@ class LoopCloser:
         # the camera's motion, expressed in the sensor frame; translation left to the ICP
         seed = change_frame(motion.as_pose(scale=0.0), self.T_cam_sensor)
         seed[:3, 3] = 0.0
+        # the camera's translation direction in the sensor frame (the lever arm is negligible
+        # against metre-scale baselines, and the direction only seeds and checks the ICP)
+        direction = self.T_cam_sensor[:3, :3].T @ motion.direction
         return scan_constraint(i, j, self._local_map(i), self._scan(j), seed, self.registration,
-                               seed_is_visual=True, inliers=loop.inliers, score=loop.score)
+                               seed_is_visual=True, inliers=loop.inliers, score=loop.score, direction=direction)
 
     def _camera_only(self, i: int, j: int, motion, loop) -> LoopConstraint:
         T_cam = motion.as_pose(scale=1.0)

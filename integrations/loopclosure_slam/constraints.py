@@ -23,15 +23,24 @@ from .geometry import orthonormalize, pose_error, rotation_angle_deg, transform_
 class RegistrationParams:
     """How loop scans are registered and when the result is trusted (metres and degrees)."""
 
-    voxel_size: float = 1.0
+    voxel_size: float = 1.0  # scans are stored at half of it
     max_range: float = 100.0
-    # ICP kernel scale per stage, coarse to fine: a loop's seed can be metres off in translation
-    stages_m: tuple[float, ...] = (8.0, 4.0, 2.0, 1.0, 0.5)
+    # (voxel size, kernel scale) per ICP stage, coarse to fine: KISS-ICP only looks for a
+    # correspondence in the neighbouring voxels, so metre-sized seed errors need coarse voxels
+    stages_m: tuple[tuple[float, float], ...] = ((4.0, 4.0), (2.0, 2.0), (1.0, 1.0), (0.5, 0.5))
     max_iterations: int = 500
+    normal_neighbours: int = 10  # target points per local plane fit (point-to-plane information)
     inlier_distance_m: float = 0.5
     min_overlap: float = 0.3
     min_inliers: int = 200
     max_rotation_disagreement_deg: float = 10.0  # LiDAR vs camera relative rotation
+    # LiDAR translation vs the essential matrix's direction, checked when the baseline is long
+    # enough for the camera to tell the direction
+    max_direction_disagreement_deg: float = 30.0
+    min_baseline_for_direction_m: float = 0.5
+    # translation seeds along the camera's direction (metres): ICP in a street of parallel
+    # facades barely moves along the street, so it is started at several distances
+    direction_seeds_m: tuple[float, ...] = (0.0, 1.5, 3.0)
     fixed_point_translation_m: float = 0.05
     fixed_point_rotation_deg: float = 0.5
     # model error added to the fit covariance: ICP residuals are correlated, so the
@@ -116,30 +125,35 @@ def adjoint(T: np.ndarray) -> np.ndarray:
     return Ad
 
 
-def point_to_point_hessian(source_points: np.ndarray) -> np.ndarray:
-    """J^T J of point residuals under a right perturbation T exp(xi) of the source points.
+def point_to_plane_hessian(source_points: np.ndarray, source_normals: np.ndarray) -> np.ndarray:
+    """J^T J of point-to-plane residuals n . (T exp(xi) p - q) over the source points.
 
-    For x = T exp(xi) p, dx/dxi = R [-[p]x | I]; R cancels in J^T J, so only the source points
-    (in the source frame) matter.
+    With the normal n expressed in the source frame, dr/dxi = [(p x n)^T, n^T]: a plane only
+    constrains motion along its normal, so a street of parallel facades leaves the along-track
+    direction (nearly) unconstrained, which the point-to-point Hessian would hide.
     """
-    p = np.asarray(source_points, dtype=np.float64).reshape(-1, 3)
-    # sum over points of [[S^T S, S], [-S, I]] with S = [p]x, in closed form
-    H = np.zeros((6, 6))
-    H[:3, :3] = np.sum(p * p) * np.eye(3) - p.T @ p
-    H[:3, 3:] = skew(p.sum(axis=0))
-    H[3:, :3] = -H[:3, 3:]
-    H[3:, 3:] = len(p) * np.eye(3)
-    return H
+    J = np.hstack([np.cross(source_points, source_normals), source_normals])
+    return J.T @ J
 
 
-def fit_information(inlier_source_points: np.ndarray, rmse_m: float, params: RegistrationParams) -> np.ndarray:
-    """Information = (sigma^2 H^-1 + floor)^-1: the fit's shape and residual, plus model error."""
-    H = point_to_point_hessian(inlier_source_points)
-    sigma = max(rmse_m, 1e-3)
-    cov_fit = sigma**2 * np.linalg.pinv(H)
+def fit_information(source_points: np.ndarray, target_normals: np.ndarray, T: np.ndarray,
+                    matched: np.ndarray, params: RegistrationParams) -> np.ndarray:
+    """Information = (cov_fit + floor)^-1 with cov_fit = sigma^2 H^-1 from the point-to-plane fit.
+
+    ``source_points`` (source frame) are matched to ``matched`` target points with plane normals
+    ``target_normals`` (target frame) under the pose T. sigma is the RMS point-to-plane residual;
+    the floor (model error) keeps correlated residuals from making the constraint absurdly
+    confident; a degenerate direction keeps ~zero information.
+    """
+    residual = np.einsum("ij,ij->i", transform_points(T, source_points) - matched, target_normals)
+    sigma = max(float(np.sqrt(np.mean(residual**2))), 1e-3)
+    source_normals = target_normals @ T[:3, :3]  # rows: R^T n
+    H = point_to_plane_hessian(source_points, source_normals) / sigma**2
+    cov_fit = np.linalg.inv(H + 1e-9 * np.eye(6))
     floor = np.diag([np.radians(params.sigma_floor_rotation_deg) ** 2] * 3
                     + [params.sigma_floor_translation_m**2] * 3)
-    return np.linalg.inv(cov_fit + floor)
+    info = np.linalg.inv(cov_fit + floor)
+    return (info + info.T) / 2
 
 
 class ScanRegistration:
@@ -154,25 +168,46 @@ class ScanRegistration:
         """Register ``source`` onto ``target`` (both N x 3 in their own frames) from ``seed``
         (target <- source); return the pose with its overlap, residual and information."""
         p = self.params
-        voxel_map = VoxelHashMap(voxel_size=p.voxel_size, max_distance=p.max_range, max_points_per_voxel=20)
-        voxel_map.update(voxel_down_sample(np.asarray(target, np.float64), p.voxel_size * 0.5), np.eye(4))
-        src = voxel_down_sample(np.asarray(source, np.float64), p.voxel_size * 1.5)
+        target = np.asarray(target, np.float64)
+        source = np.asarray(source, np.float64)
         T = orthonormalize(seed)
-        for kernel in p.stages_m:
-            T = orthonormalize(self._icp.align_points_to_map(src, voxel_map, T, 3.0 * kernel, kernel))
-        again = orthonormalize(self._icp.align_points_to_map(src, voxel_map, T, 3.0 * p.stages_m[-1], p.stages_m[-1]))
+        for voxel, kernel in p.stages_m:
+            T, voxel_map, src = self._align(target, source, T, voxel, kernel)
+        again, _, _ = self._align(target, source, T, *p.stages_m[-1], voxel_map=voxel_map)
         shift = pose_error(again, T)
-        tree = cKDTree(voxel_map.point_cloud())
-        dist, _ = tree.query(transform_points(T, src), distance_upper_bound=p.inlier_distance_m)
+        cloud = voxel_map.point_cloud()
+        tree = cKDTree(cloud)
+        dist, nearest = tree.query(transform_points(T, src), distance_upper_bound=p.inlier_distance_m)
         inlier = np.isfinite(dist)
         n = int(inlier.sum())
         rmse = float(np.sqrt(np.mean(dist[inlier] ** 2))) if n else float("inf")
-        info = fit_information(src[inlier], rmse, p) if n >= 6 else np.zeros((6, 6))
+        info = np.zeros((6, 6))
+        if n >= 6:
+            normals = _normals(cloud, tree, nearest[inlier], p.normal_neighbours)
+            info = fit_information(src[inlier], normals, T, cloud[nearest[inlier]], p)
         return RegistrationResult(T, n / max(len(src), 1), n, rmse, shift, info)
+
+    def _align(self, target, source, T, voxel, kernel, voxel_map=None):
+        if voxel_map is None:
+            voxel_map = VoxelHashMap(voxel_size=voxel, max_distance=self.params.max_range, max_points_per_voxel=20)
+            voxel_map.update(voxel_down_sample(target, voxel * 0.5), np.eye(4))
+        src = voxel_down_sample(source, voxel * 1.5)
+        T = orthonormalize(self._icp.align_points_to_map(src, voxel_map, T, 3.0 * kernel, kernel))
+        return T, voxel_map, src
+
+
+def _normals(cloud: np.ndarray, tree: cKDTree, index: np.ndarray, k: int) -> np.ndarray:
+    """Unit normals (target frame) of local planes fitted to the k target points around each index."""
+    _, nbr = tree.query(cloud[index], k=min(k, len(cloud)))
+    pts = cloud[nbr]  # M x k x 3
+    centred = pts - pts.mean(axis=1, keepdims=True)
+    cov = np.einsum("mki,mkj->mij", centred, centred)
+    _, vecs = np.linalg.eigh(cov)
+    return vecs[:, :, 0]  # eigenvector of the smallest eigenvalue
 
 
 def verify_registration(result: RegistrationResult, seed_rotation: np.ndarray | None,
-                        params: RegistrationParams) -> str | None:
+                        params: RegistrationParams, direction: np.ndarray | None = None) -> str | None:
     """The reason to reject a registration, or None when it is trustworthy."""
     moved_m, moved_deg = result.fixed_point_shift
     if moved_m > params.fixed_point_translation_m or moved_deg > params.fixed_point_rotation_deg:
@@ -186,19 +221,36 @@ def verify_registration(result: RegistrationResult, seed_rotation: np.ndarray | 
         if disagreement > params.max_rotation_disagreement_deg:
             return (f"LiDAR rotation disagrees with the image pair's by {disagreement:.1f} deg "
                     f"(> {params.max_rotation_disagreement_deg:.1f})")
+    t = result.T[:3, 3]
+    if direction is not None and np.linalg.norm(t) >= params.min_baseline_for_direction_m:
+        angle = float(np.degrees(np.arccos(np.clip(t @ direction / np.linalg.norm(t), -1.0, 1.0))))
+        if angle > params.max_direction_disagreement_deg:
+            return (f"LiDAR translation direction disagrees with the image pair's by {angle:.0f} deg "
+                    f"(> {params.max_direction_disagreement_deg:.0f})")
     return None
 
 
 def scan_constraint(i: int, j: int, scan_i: np.ndarray, scan_j: np.ndarray, seed_T_i_j: np.ndarray,
                     registration: ScanRegistration, *, seed_is_visual: bool, inliers: int = 0,
-                    score: float = 0.0) -> LoopConstraint | Rejection:
+                    score: float = 0.0, direction: np.ndarray | None = None) -> LoopConstraint | Rejection:
     """Register keyframe j's scan onto keyframe i's and return the constraint T_i_j or a rejection.
 
     ``seed_T_i_j`` is the initial guess (rotation from the images when ``seed_is_visual``, which
-    also enables the camera/LiDAR rotation agreement check).
+    also enables the camera/LiDAR rotation agreement check). ``direction`` is the unit translation
+    direction from the images (sensor frame): ICP then also starts at each of the
+    ``direction_seeds_m`` along it, the registration with the largest overlap is kept, and its
+    translation must agree with the direction.
     """
-    result = registration.register(scan_i, scan_j, seed_T_i_j)
-    reason = verify_registration(result, seed_T_i_j[:3, :3] if seed_is_visual else None, registration.params)
+    p = registration.params
+    seeds = [seed_T_i_j]
+    if direction is not None:
+        seeds = []
+        for dist in p.direction_seeds_m:
+            seed = seed_T_i_j.copy()
+            seed[:3, 3] = dist * direction
+            seeds.append(seed)
+    result = max((registration.register(scan_i, scan_j, seed) for seed in seeds), key=lambda r: r.overlap)
+    reason = verify_registration(result, seed_T_i_j[:3, :3] if seed_is_visual else None, p, direction)
     details = {"overlap": round(result.overlap, 3), "inlier_points": result.inliers,
                "rmse_m": round(result.rmse_m, 3) if np.isfinite(result.rmse_m) else None}
     if reason:
