@@ -35,8 +35,9 @@ def slam(
     from loopclosure.cli import build_config, console, progress_bar
 
     from .constraints import RegistrationParams
+    from .kitti import open_sequence
     from .odometry import KeyframePolicy
-    from .pipeline import SlamParams, run
+    from .pipeline import SlamParams, run_sequence
 
     if kernel not in KERNELS:
         raise ConfigError(f"--kernel {kernel!r} is not one of: {', '.join(KERNELS)}")
@@ -50,6 +51,7 @@ def slam(
                         registration=replace(RegistrationParams(), voxel_size=voxel_size, max_range=max_range),
                         kernel=kernel, kernel_param=kernel_param, local_map_keyframes=local_map, batch=batch,
                         max_range_m=max_range, max_frames=max_frames)
+    sequence = open_sequence(source)  # a bad folder is reported before any progress is drawn
     with progress_bar("slam") as bar:
         task = bar.add_task("frames", total=None, info="")
 
@@ -57,7 +59,7 @@ def slam(
             bar.update(task, completed=done, total=total,
                        info=f"keyframes {info['keyframes']} loops {info['loops']}")
 
-        result = run(source, out, params, cfg, on_frame=on_frame)
+        result = run_sequence(sequence, out, params, cfg, on_frame=on_frame)
     s = result.summary
     line = (f"{s['keyframes']} keyframes, loops {s['loops_accepted']} accepted / {s['loops_rejected']} rejected")
     if "ate_optimized_m" in s:
