@@ -19,7 +19,6 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
 COMMAND_MODULES = [
     "loopclosure.sim.commands",
     "loopclosure.evaluation.commands",
-    "loopclosure.learned_commands",
     "loopclosure.distributed.commands",
 ]
 
@@ -125,13 +124,7 @@ def list_plugins(as_json: bool = typer.Option(False, "--json", help="print a JSO
 
 def _register_commands() -> None:
     for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if not name.startswith(exc.name or "?"):  # a missing dependency inside it is a real error
-                raise
-            continue
-        module.register(app)
+        importlib.import_module(name).register(app)
     from . import plugins
 
     plugins.register_commands(app)

@@ -76,3 +76,10 @@ def register_descriptors(register):
 @hookimpl
 def register_segmenters(register):
     register("frame-labels", _frame_labels, "the frame's own label image (Frame.labels, e.g. the synthetic world)")
+
+
+@hookimpl
+def register_commands(cli):
+    from .commands import train_app
+
+    cli.add_typer(train_app, name="train")

@@ -81,7 +81,3 @@ def train_netvlad(
         report = fit(config, out, on_progress=on_progress)
     console().print(f"{report['images']} images, VLAD {report['vlad_dim']} -> PCA {report['pca_dim']}, "
                     f"t_nn {report['t_nn']} -> {out}")
-
-
-def register(app: typer.Typer) -> None:
-    app.add_typer(train_app, name="train")
