@@ -141,10 +141,18 @@ def test_sigkill_and_resume_gives_the_uninterrupted_outputs(rtabmap_samples, tmp
     out = tmp_path / "killed"
     rng = np.random.default_rng(7)
     kills = 0
+    checkpoint = out / "map.lcmap"
     for _ in range(4):
+        # kill at a random moment after the next checkpoint lands: during frames, during a save
+        before = checkpoint.stat().st_mtime_ns if checkpoint.exists() else 0
         proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(samples), str(out)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(float(rng.uniform(2.0, 5.0)))
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and time.monotonic() < deadline:
+            if checkpoint.exists() and checkpoint.stat().st_mtime_ns != before:
+                break
+            time.sleep(0.005)
+        time.sleep(float(rng.uniform(0.0, 0.2)))
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
             kills += 1
