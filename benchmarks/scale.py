@@ -1,0 +1,320 @@
+"""How the full online pipeline scales with the map: the hierarchy against the flat baseline.
+
+    nice -n 5 .venv/bin/python benchmarks/scale.py --frames 1000 2000 5000 21815 --flat-frames 3000 \\
+        --out benchmarks/results/scale.json
+
+One synthetic drive of ``max(--frames)`` frames (640 x 480, seed ``--seed``, 10 Hz) is rendered
+once into a raw frame cache (``--cache``, outside the repository; reused by later runs), then
+``LoopDetector.process`` runs on it in a child process per mode, so each mode's peak RSS is its
+own: the hierarchy (the default configuration with ``--descriptor``, ORB with 1000 keypoints) over
+every frame, and the flat baseline (``detector.flat=True``: every past image in one index, the
+same features and verification) over the first ``--flat-frames``. Reading a frame from the cache
+(the "image decode") is outside the timed pipeline; everything ``process`` does is inside it.
+
+The detector is online, so its first N frames of the long drive are what it reports for an
+N-frame drive; the figures for each size in ``--frames`` are the first N frames of the run:
+per-stage median / p95 / max over those frames, the median over the last 1,000 of them (the
+cost at that map size), and recall / precision against the drive's pose ground truth (loops
+within 10 m and 45 degrees, a 10-image margin). Flat sizes beyond ``--flat-frames`` were not
+measured; the JSON gives a linear extrapolation for them, labelled as such.
+
+``--descriptor phog`` runs the same benchmark with PHOG; ``--index`` picks the index plugin.
+The load average before and after is recorded, and per-frame CPU time (``time.process_time``,
+all threads) beside wall time: on a shared machine other work slows the wall clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+WIDTH, HEIGHT = 640, 480
+STAGES = ("descriptor", "features", "proposals", "search", "filter", "verification", "update")
+MARGIN = 10
+WINDOW = 1000  # frames before a map size over which "the cost at that size" is taken
+
+
+def _sequence(frames: int, seed: int):
+    from loopclosure.sim.sequence import SimConfig, SimSequence
+
+    return SimSequence(SimConfig(frames=frames, seed=seed, width=WIDTH, height=HEIGHT))
+
+
+def cache_path(cache: Path, frames: int, seed: int) -> Path:
+    return cache / f"sim-seed{seed}-{frames}-{WIDTH}x{HEIGHT}.u8"
+
+
+def render_cache(path: Path, frames: int, seed: int) -> None:
+    """Render every frame into ``path`` (raw uint8, frame after frame); resumes where it stopped."""
+    done_file = path.with_suffix(".done")
+    done = int(done_file.read_text()) if done_file.exists() else 0
+    if done >= frames:
+        return
+    seq = _sequence(frames, seed)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    t0, c0 = time.perf_counter(), time.process_time()
+    with open(path, "r+b" if path.exists() else "wb") as fh:
+        fh.seek(done * WIDTH * HEIGHT)
+        fh.truncate()
+        for i in range(done, frames):
+            gray = np.ascontiguousarray(seq[i].image, dtype=np.uint8)
+            fh.write(gray.tobytes())
+            if (i + 1) % 500 == 0 or i + 1 == frames:
+                fh.flush()
+                done_file.write_text(str(i + 1))
+                print(f"rendered {i + 1}/{frames} ({time.perf_counter() - t0:.0f} s, "
+                      f"{time.process_time() - c0:.0f} CPU s)", file=sys.stderr, flush=True)
+
+
+def read_frame(fh, i: int) -> np.ndarray:
+    fh.seek(i * WIDTH * HEIGHT)
+    return np.frombuffer(fh.read(WIDTH * HEIGHT), dtype=np.uint8).reshape(HEIGHT, WIDTH)
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descriptor: str, index: str,
+             out: Path) -> None:
+    """(Child process) run the detector over the cached frames; write per-frame records as .npz."""
+    from loopclosure.config import Config, PluginChoice
+    from loopclosure.detector import LoopDetector
+    from loopclosure.types import Frame
+
+    seq_fps = 10.0
+    config = Config(descriptor=PluginChoice(name=descriptor), index=PluginChoice(name=index))
+    config.detector.flat = flat
+    det = LoopDetector(config, fps=seq_fps)
+    rec = {k: np.zeros(frames) for k in STAGES}
+    rec.update(wall_ms=np.zeros(frames), cpu_ms=np.zeros(frames), images_searched=np.zeros(frames, np.int64),
+               locations_searched=np.zeros(frames, np.int64), locations=np.zeros(frames, np.int64),
+               candidate=np.full(frames, -1, np.int64), inliers=np.zeros(frames, np.int64),
+               loop=np.full(frames, -1, np.int64))
+    rss_at, rss_mb = [], []
+    base_rss = _rss_mb()
+    t_start, c_start = time.perf_counter(), time.process_time()
+    with open(path, "rb") as fh:
+        for i in range(frames):
+            frame = Frame(index=i, image=read_frame(fh, i), name=f"{i:06d}")
+            sizes = [len(loc.images) for loc in det.map.locations]  # before this frame joins one
+            t0, c0 = time.perf_counter(), time.process_time()
+            r = det.process(frame)
+            rec["wall_ms"][i] = (time.perf_counter() - t0) * 1000.0
+            rec["cpu_ms"][i] = (time.process_time() - c0) * 1000.0
+            for k in STAGES:
+                rec[k][i] = r.timings_ms.get(k, 0.0)
+            rec["locations_searched"][i] = len(r.candidate_locations)
+            rec["images_searched"][i] = sum(sizes[loc] for loc in r.candidate_locations)
+            rec["locations"][i] = len(det.map)
+            if r.candidate is not None:
+                rec["candidate"][i], rec["inliers"][i] = r.candidate, r.candidate_inliers
+            if r.loop is not None:
+                rec["loop"][i] = r.loop.match
+            if i % 250 == 0 or i + 1 == frames:
+                rss_at.append(i + 1)
+                rss_mb.append(_rss_mb())
+            if (i + 1) % 1000 == 0:
+                print(f"{'flat' if flat else 'hierarchy'} {i + 1}/{frames} "
+                      f"median {np.median(rec['wall_ms'][max(0, i - 999):i + 1]):.1f} ms, "
+                      f"{len(det.map)} locations, RSS {_rss_mb():.0f} MB", file=sys.stderr, flush=True)
+    np.savez(out, rss_at=np.array(rss_at), rss_mb=np.array(rss_mb), base_rss_mb=base_rss,
+             peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+             total_wall_s=time.perf_counter() - t_start, total_cpu_s=time.process_time() - c_start, **rec)
+
+
+def _stats(v: np.ndarray) -> dict:
+    if v.size == 0:
+        return {}
+    return {"median": round(float(np.median(v)), 3), "p95": round(float(np.percentile(v, 95)), 3),
+            "max": round(float(np.max(v)), 3), "mean": round(float(np.mean(v)), 3)}
+
+
+def _accuracy(rec, gt, n: int) -> dict:
+    from loopclosure.evaluation.metrics import evaluate_loops, pr_curve
+
+    sub = gt.subsample(range(n))
+    loops = [[int(j)] if j >= 0 else [] for j in rec["loop"][:n]]
+    counts = evaluate_loops(loops, sub, margin=MARGIN).as_dict()
+    cand = [int(c) if c >= 0 else None for c in rec["candidate"][:n]]
+    best, t = pr_curve(cand, rec["inliers"][:n], sub, margin=MARGIN).recall_at_full_precision()
+    return {**counts, "recall_at_100_precision": best, "t_inliers_at_100_precision": t,
+            "ground_truth_queries": int(counts["tp"] + counts["fn"])}
+
+
+def summarise(rec, n: int, gt) -> dict:
+    wall = rec["wall_ms"][:n]
+    window = slice(max(0, n - WINDOW), n)
+    return {
+        "frames": n,
+        "measured": True,
+        "per_frame_ms": _stats(wall),
+        "per_frame_cpu_ms": _stats(rec["cpu_ms"][:n]),
+        "median_ms_last_1000_frames": round(float(np.median(rec["wall_ms"][window])), 3),
+        "median_cpu_ms_last_1000_frames": round(float(np.median(rec["cpu_ms"][window])), 3),
+        "stages_ms": {k: _stats(rec[k][:n]) for k in STAGES},
+        "stages_median_ms_last_1000_frames": {k: round(float(np.median(rec[k][window])), 3) for k in STAGES},
+        "total_s": round(float(wall.sum()) / 1000.0, 2),
+        "total_cpu_s": round(float(rec["cpu_ms"][:n].sum()) / 1000.0, 2),
+        "images_searched_per_frame": _stats(rec["images_searched"][:n].astype(float)),
+        "locations_searched_per_frame": _stats(rec["locations_searched"][:n].astype(float)),
+        "locations": int(rec["locations"][n - 1]),
+        "rss_mb_at_size": float(np.interp(n, rec["rss_at"], rec["rss_mb"])),
+        **_accuracy(rec, gt, n),
+    }
+
+
+def plot(results: dict, recs: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    for mode, rec in recs.items():
+        wall = rec["wall_ms"]
+        x = np.arange(1, wall.size + 1)
+        w = 200
+        if wall.size >= w:
+            med = np.array([np.median(wall[i:i + w]) for i in range(0, wall.size - w + 1, w // 4)])
+            ax1.plot(x[w - 1::w // 4][:med.size], med, label=f"{mode}: median of {w} frames")
+        ax1.plot(x, wall, ",", alpha=0.3)
+        ax2.plot(rec["rss_at"], rec["rss_mb"], label=mode)
+    ax1.axhline(30, color="gray", ls="--", lw=0.8, label="30 ms target (median)")
+    ax1.set_xlabel("map size (images)")
+    ax1.set_ylabel("per-frame time (ms, wall)")
+    ax1.set_yscale("log")
+    ax1.legend(fontsize=8)
+    ax2.axhline(2048, color="gray", ls="--", lw=0.8, label="2 GiB target")
+    ax2.set_xlabel("map size (images)")
+    ax2.set_ylabel("RSS (MB)")
+    ax2.legend(fontsize=8)
+    fig.suptitle(f"loopclosure scale: {results['descriptor']} + ORB 1000, synthetic 640x480, "
+                 f"{results['machine']['cpus']} CPUs")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--frames", type=int, nargs="+", default=[1000, 2000, 5000, 21815])
+    ap.add_argument("--flat-frames", type=int, default=3000, help="frames the flat baseline runs (0: none)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--descriptor", default="dipvae-r64")
+    ap.add_argument("--index", default=None, help="index plugin (default: the configuration's)")
+    ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "loopclosure-scale-cache")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scale.json")
+    ap.add_argument("--render-only", action="store_true")
+    ap.add_argument("--worker", nargs=4, metavar=("MODE", "FRAMES", "TOTAL", "OUT"), help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    from loopclosure.config import Config
+
+    index = args.index or Config().index.name
+    total = max(args.frames)
+    path = cache_path(args.cache, total, args.seed)
+    if args.worker:
+        mode, n, tot, out = args.worker
+        run_mode(cache_path(args.cache, int(tot), args.seed), int(n), int(tot), args.seed, mode == "flat",
+                 args.descriptor, index, Path(out))
+        return 0
+
+    load_before = os.getloadavg()
+    render_cache(path, total, args.seed)
+    if args.render_only:
+        return 0
+    seq = _sequence(total, args.seed)
+    gt = seq.ground_truth()
+    flat_frames = min(args.flat_frames, total)
+    modes = {"hierarchy": total, **({"flat": flat_frames} if flat_frames else {})}
+    recs, runs = {}, {}
+    for mode, n in modes.items():
+        out = args.cache / f"{mode}-{args.descriptor}-{index}-{n}-of-{total}.npz"
+        cmd = [sys.executable, __file__, "--worker", mode, str(n), str(total), str(out), "--seed", str(args.seed),
+               "--descriptor", args.descriptor, "--index", index, "--cache", str(args.cache)]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True)
+        recs[mode] = dict(np.load(out))
+        runs[mode] = {"frames": n, "wall_s": round(time.perf_counter() - t0, 1),
+                      "peak_rss_mb": round(float(recs[mode]["peak_rss_mb"]), 1),
+                      "rss_before_detector_mb": round(float(recs[mode]["base_rss_mb"]), 1)}
+    load_after = os.getloadavg()
+
+    results: dict = {
+        "command": "python benchmarks/scale.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "sequence": {"source": "loopclosure.sim", "seed": args.seed, "frames": total, "size": f"{WIDTH}x{HEIGHT}",
+                     "fps": seq.fps, "ground_truth": "within 10 m and 45 degrees, 20 s excluded",
+                     "ground_truth_queries": int(gt.queries_with_loops()), "margin": MARGIN},
+        "descriptor": args.descriptor, "features": "orb (1000 keypoints)", "index": index,
+        "timing": "LoopDetector.process per frame (reading the cached frame excluded); wall ms, and CPU ms "
+                  "of all threads; 'median_ms_last_1000_frames' is the cost at that map size",
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.machine(),
+                    "python": platform.python_version(), "load_average_before": [round(x, 2) for x in load_before],
+                    "load_average_after": [round(x, 2) for x in load_after]},
+        "runs": runs,
+        "hierarchy": {}, "flat": {},
+    }
+    for mode, rec in recs.items():
+        n_run = rec["wall_ms"].size
+        for n in sorted(set(args.frames)):
+            if n <= n_run:
+                results[mode][str(n)] = summarise(rec, n, gt)
+        results[mode]["peak_rss_mb"] = runs[mode]["peak_rss_mb"]
+    if "flat" in recs:
+        flat = recs["flat"]["wall_ms"]
+        n_flat = flat.size
+        # per-frame cost of the flat search grows with the map: fit the last half, extrapolate linearly
+        x = np.arange(n_flat // 2, n_flat)
+        slope, intercept = np.polyfit(x, flat[n_flat // 2:], 1)
+        extra = {}
+        for n in sorted(set(args.frames)):
+            if n > n_flat:
+                extra[str(n)] = {"frames": n, "measured": False,
+                                 "extrapolated_per_frame_ms_at_size": round(float(slope * n + intercept), 1),
+                                 "extrapolated_median_ms_over_sequence": round(float(slope * n / 2 + intercept), 1)}
+        results["flat_extrapolated"] = {
+            "method": f"linear fit of per-frame wall ms against map size over frames {n_flat // 2}-{n_flat}; "
+                      "NOT measured", "slope_ms_per_image": round(float(slope), 4), **extra}
+        speedup = {}
+        h = recs["hierarchy"]["wall_ms"]
+        for n in sorted(set(args.frames)):
+            if n <= n_flat:
+                w = slice(max(0, n - WINDOW), n)
+                speedup[str(n)] = {"measured": True,
+                                   "median_over_sequence": round(float(np.median(flat[:n]) / np.median(h[:n])), 2),
+                                   "median_last_1000_frames": round(float(np.median(flat[w]) / np.median(h[w])), 2)}
+            elif n <= h.size:
+                w = slice(max(0, n - WINDOW), n)
+                speedup[str(n)] = {"measured": False, "note": "flat side extrapolated",
+                                   "median_last_1000_frames": round(float((slope * n + intercept) / np.median(h[w])), 1)}
+        results["speedup_flat_over_hierarchy"] = speedup
+    sizes = [n for n in (2000, total) if str(n) in results["hierarchy"]]
+    if len(sizes) == 2:
+        a, b = (results["hierarchy"][str(n)]["median_ms_last_1000_frames"] for n in sizes)
+        results["growth_median_last_1000_frames"] = {f"{sizes[1]}_over_{sizes[0]}": round(b / a, 3)}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    plot(results, recs, args.out.with_suffix(".png"))
+    print(json.dumps({m: {n: {"median": r["per_frame_ms"]["median"], "p95": r["per_frame_ms"]["p95"],
+                              "recall": r["recall"], "precision": r["precision"]}
+                          for n, r in results[m].items() if isinstance(r, dict)} for m in ("hierarchy", "flat")},
+                     indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
