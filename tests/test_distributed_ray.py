@@ -79,7 +79,7 @@ def sweeps(cluster, revisit, tmp_path_factory):
     threads = faiss.omp_get_max_threads()
     faiss.omp_set_num_threads(1)  # as in the Ray workers (OMP_NUM_THREADS=1): OpenMP crawls on a busy machine
     try:
-        write_results(run_points(points, str(images), str(gt), local, jobs=1, margin=0, base_config=BASE), local)
+        write_results(run_points(points, str(images), str(gt), local, jobs=1, margin=0, base_config=BASE).rows, local)
     finally:
         faiss.omp_set_num_threads(threads)
     done = []

@@ -18,7 +18,7 @@ from loopclosure.evaluation.analysis import (ContinuitySettings, continuity, cum
 from loopclosure.evaluation.grid import AutoRange, GridPoint, auto_t_nn, count_locations, expand_grid, parse_param
 from loopclosure.evaluation.groundtruth import GroundTruth, write_loops_txt
 from loopclosure.evaluation.oracle import OracleProposer
-from loopclosure.evaluation.sweep import run_grid_point, run_points, write_report
+from loopclosure.evaluation.sweep import FAILURES_FILE, run_grid_point, run_points, write_report
 
 PLACES = 6
 SIZE = (180, 240)
@@ -108,7 +108,7 @@ def test_sweep_oracle_and_resume(revisit, tmp_path):
     images, gt = revisit
     base = {"detector": {"t_inliers": 20, "recent_window": 4}, "features": {"name": "orb", "options": {"n_keypoints": 300}}}
     points = expand_grid(["phog"], {"t_nn": [0.3]}, oracle=True)
-    rows = run_points(points, str(images), str(gt), tmp_path, jobs=1, margin=0, base_config=base)
+    rows = run_points(points, str(images), str(gt), tmp_path, jobs=1, margin=0, base_config=base).rows
     normal, oracle = rows
     assert oracle["oracle"] and oracle["fplc"] == 0  # the oracle proposes only true locations
     assert oracle["recall_at_100_precision"] >= normal["recall_at_100_precision"] > 0
@@ -154,3 +154,20 @@ def test_eval_command_errors_are_one_line(tmp_path):
     with pytest.raises(SystemExit) as exc:
         main(["eval", str(tmp_path), "--gt", str(tmp_path / "missing.mat")])
     assert exc.value.code == 1
+
+
+@pytest.mark.slow
+def test_a_failing_local_point_is_reported_and_the_others_finish(revisit, tmp_path):
+    images, gt = revisit
+    base = {"detector": {"t_inliers": 20, "recent_window": 4}, "features": {"name": "orb", "options": {"n_keypoints": 300}}}
+    broken, fine = GridPoint("phog?no_such_option=1", {"t_nn": 0.3}), GridPoint("phog", {"t_nn": 0.3})
+    reported = []
+    outcome = run_points([broken, fine], str(images), str(gt), tmp_path, jobs=1, margin=0, base_config=base,
+                         on_failure=reported.append)
+    assert [f.point for f in outcome.failures] == [broken] == [f.point for f in reported]
+    assert "no_such_option" in outcome.failures[0].error and len(outcome.failures[0].error.splitlines()) == 1
+    assert [r["descriptor"] for r in outcome.rows] == ["phog"]
+    saved = json.loads((tmp_path / FAILURES_FILE).read_text())
+    assert saved[0]["id"] == broken.id
+    again = run_points([fine], str(images), str(gt), tmp_path, jobs=1, margin=0, base_config=base)
+    assert again.rows == outcome.rows and not (tmp_path / FAILURES_FILE).exists()

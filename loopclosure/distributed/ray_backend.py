@@ -9,32 +9,15 @@ A re-run skips the points whose ``result.json`` exists: they are read here, not 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
 from ..evaluation.grid import GridPoint
-from ..evaluation.sweep import run_grid_point
-from ..io import atomic_write_text
+from ..evaluation.sweep import FAILURES_FILE, GridPointFailure, SweepOutcome, run_grid_point, write_failures
 from .paths import absolute_spec
 from .session import describe_error, ray_session
 
-FAILURES_FILE = "failures.json"
-
-
-@dataclass(frozen=True)
-class GridPointFailure:
-    point: GridPoint
-    error: str
-
-    def __str__(self) -> str:
-        return f"{self.point.label} {json.dumps(self.point.params, sort_keys=True)}: {self.error}"
-
-
-@dataclass
-class SweepOutcome:
-    rows: list[dict] = field(default_factory=list)  # finished points, in grid order
-    failures: list[GridPointFailure] = field(default_factory=list)
+__all__ = ["FAILURES_FILE", "GridPointFailure", "SweepOutcome", "run_points_on_ray"]
 
 
 def grid_point_task(args: tuple, threads: int = 1) -> dict:
@@ -84,13 +67,3 @@ def _saved_row(point: GridPoint, out: Path) -> dict | None:
     """The row ``run_grid_point`` saved for this point (its last write), when the point has finished."""
     saved = out / point.id / "result.json"
     return json.loads(saved.read_text()) if saved.is_file() else None
-
-
-def write_failures(failures: Sequence[GridPointFailure], out: Path) -> None:
-    """``out/failures.json`` lists the failed points of the last run; none failed -> no file."""
-    path = Path(out) / FAILURES_FILE
-    if not failures:
-        path.unlink(missing_ok=True)
-        return
-    atomic_write_text(path, json.dumps([{"point": f.point.as_dict(), "id": f.point.id, "error": f.error}
-                                        for f in failures], indent=2) + "\n")

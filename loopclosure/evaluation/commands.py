@@ -96,18 +96,17 @@ def sweep_command(
             bar.advance(task)
             bar.update(task, info=f"{row['label']} t_nn={row['t_nn']:.3g}: R@100P={row['recall_at_100_precision']:.3f}")
 
-        failures = []
+        def failed(failure) -> None:
+            bar.advance(task)
+            bar.console.print(f"failed: {failure}", markup=False, highlight=False)
+
         if ray:  # Ray is an optional extra: imported only when asked for
             from ..distributed.ray_backend import run_points_on_ray
 
-            def failed(failure) -> None:
-                bar.advance(task)
-                bar.console.print(f"failed: {failure}", markup=False, highlight=False)
-
             outcome = run_points_on_ray(points, source, gt, out, ray, margin, base, on_done=done, on_failure=failed)
-            rows, failures = outcome.rows, outcome.failures
         else:
-            rows = run_points(points, source, gt, out, jobs, margin, base, on_done=done)
+            outcome = run_points(points, source, gt, out, jobs, margin, base, on_done=done, on_failure=failed)
+        rows, failures = outcome.rows, outcome.failures
     if rows:
         write_report(rows, out, title=f"{source}")
         console().print(f"{len(rows)} runs -> {out / 'results.csv'}, {out / 'index.html'}")

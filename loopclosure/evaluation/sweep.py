@@ -11,6 +11,7 @@ import csv
 import io
 import json
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -23,6 +24,22 @@ COLUMNS = [
     "distinctiveness", "continuity_fraction_short", "t_ci", "locations_searched_per_frame", "runtime_s",
     "per_frame_ms", "frames", "run_dir",
 ]
+FAILURES_FILE = "failures.json"
+
+
+@dataclass(frozen=True)
+class GridPointFailure:
+    point: GridPoint
+    error: str
+
+    def __str__(self) -> str:
+        return f"{self.point.label} {json.dumps(self.point.params, sort_keys=True)}: {self.error}"
+
+
+@dataclass
+class SweepOutcome:
+    rows: list[dict] = field(default_factory=list)  # finished points, in grid order
+    failures: list[GridPointFailure] = field(default_factory=list)
 
 
 def run_grid_point(point: dict, source: str, gt: str, out: str, margin: int = 10,
@@ -85,26 +102,48 @@ def _worker_init() -> None:
 
 def run_points(points: Sequence[GridPoint], source: str, gt: str, out: Path, jobs: int = 1, margin: int = 10,
                base_config: dict | None = None, continuity: dict | None = None,
-               on_done: Callable[[dict], None] | None = None) -> list[dict]:
-    """Run every point (``jobs`` local processes; 1 = in this process), rows in grid order."""
+               on_done: Callable[[dict], None] | None = None,
+               on_failure: Callable[[GridPointFailure], None] | None = None) -> SweepOutcome:
+    """Run every point (``jobs`` local processes; 1 = in this process); a failing point is recorded, the rest go on."""
     import multiprocessing
 
     args = [(p.as_dict(), source, gt, str(out), margin, base_config, continuity) for p in points]
     rows: list[dict | None] = [None] * len(points)
+    failed: dict[int, GridPointFailure] = {}
+
+    def finish(k: int, compute: Callable[[], dict]) -> None:
+        try:
+            rows[k] = compute()
+        except Exception as exc:  # one bad point must not cost the others' hours
+            failed[k] = GridPointFailure(points[k], " ".join(f"{type(exc).__name__}: {exc}".split()))
+            if on_failure:
+                on_failure(failed[k])
+            return
+        if on_done:
+            on_done(rows[k])
+
     if jobs <= 1:
         for k, a in enumerate(args):
-            rows[k] = run_grid_point(*a)
-            if on_done:
-                on_done(rows[k])
-        return rows  # type: ignore[return-value]
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_worker_init) as pool:
-        futures = {pool.submit(run_grid_point, *a): k for k, a in enumerate(args)}
-        for fut in as_completed(futures):
-            rows[futures[fut]] = fut.result()
-            if on_done:
-                on_done(rows[futures[fut]])
-    return rows  # type: ignore[return-value]
+            finish(k, lambda a=a: run_grid_point(*a))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_worker_init) as pool:
+            futures = {pool.submit(run_grid_point, *a): k for k, a in enumerate(args)}
+            for fut in as_completed(futures):
+                finish(futures[fut], fut.result)
+    failures = [failed[k] for k in sorted(failed)]
+    write_failures(failures, out)
+    return SweepOutcome([r for r in rows if r is not None], failures)
+
+
+def write_failures(failures: Sequence[GridPointFailure], out: Path) -> None:
+    """``out/failures.json`` lists the failed points of the last run; none failed -> no file."""
+    path = Path(out) / FAILURES_FILE
+    if not failures:
+        path.unlink(missing_ok=True)
+        return
+    atomic_write_text(path, json.dumps([{"point": f.point.as_dict(), "id": f.point.id, "error": f.error}
+                                        for f in failures], indent=2) + "\n")
 
 
 def write_results(rows: Sequence[dict], out: Path) -> Path:
