@@ -90,16 +90,21 @@ def _rss_mb() -> float:
     return float("nan")
 
 
+def make_config(descriptor: str, index: str, flat: bool, overrides: list[str]):
+    from loopclosure.config import load_config
+
+    return load_config(overrides=[f"descriptor.name={descriptor}", f"index.name={index}", f"flat={flat}",
+                                  *overrides])
+
+
 def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descriptor: str, index: str,
-             out: Path) -> None:
+             out: Path, overrides: list[str]) -> None:
     """(Child process) run the detector over the cached frames; write per-frame records as .npz."""
-    from loopclosure.config import Config, PluginChoice
     from loopclosure.detector import LoopDetector
     from loopclosure.types import Frame
 
     seq_fps = 10.0
-    config = Config(descriptor=PluginChoice(name=descriptor), index=PluginChoice(name=index))
-    config.detector.flat = flat
+    config = make_config(descriptor, index, flat, overrides)
     det = LoopDetector(config, fps=seq_fps)
     rec = {k: np.zeros(frames) for k in STAGES}
     rec.update(wall_ms=np.zeros(frames), cpu_ms=np.zeros(frames), images_searched=np.zeros(frames, np.int64),
@@ -217,6 +222,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--descriptor", default="dipvae-r64")
     ap.add_argument("--index", default=None, help="index plugin (default: the configuration's)")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="configuration override for both modes, e.g. index.options.nprobe=8")
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "loopclosure-scale-cache")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scale.json")
     ap.add_argument("--render-only", action="store_true")
@@ -230,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         mode, n, tot, out = args.worker
         run_mode(cache_path(args.cache, int(tot), args.seed), int(n), int(tot), args.seed, mode == "flat",
-                 args.descriptor, index, Path(out))
+                 args.descriptor, index, Path(out), args.overrides)
         return 0
 
     load_before = os.getloadavg()
@@ -243,9 +250,11 @@ def main(argv: list[str] | None = None) -> int:
     modes = {"hierarchy": total, **({"flat": flat_frames} if flat_frames else {})}
     recs, runs = {}, {}
     for mode, n in modes.items():
-        out = args.cache / f"{mode}-{args.descriptor}-{index}-{n}-of-{total}.npz"
+        tag = "".join(f"-{o}" for o in args.overrides).replace("/", "_")
+        out = args.cache / f"{mode}-{args.descriptor}-{index}{tag}-{n}-of-{total}.npz"
         cmd = [sys.executable, __file__, "--worker", mode, str(n), str(total), str(out), "--seed", str(args.seed),
-               "--descriptor", args.descriptor, "--index", index, "--cache", str(args.cache)]
+               "--descriptor", args.descriptor, "--index", index, "--cache", str(args.cache),
+               *(f"--set={o}" for o in args.overrides)]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True)
         recs[mode] = dict(np.load(out))
@@ -260,6 +269,7 @@ def main(argv: list[str] | None = None) -> int:
                      "fps": seq.fps, "ground_truth": "within 10 m and 45 degrees, 20 s excluded",
                      "ground_truth_queries": int(gt.queries_with_loops()), "margin": MARGIN},
         "descriptor": args.descriptor, "features": "orb (1000 keypoints)", "index": index,
+        "config": json.loads(make_config(args.descriptor, index, False, args.overrides).model_dump_json()),
         "timing": "LoopDetector.process per frame (reading the cached frame excluded); wall ms, and CPU ms "
                   "of all threads; 'median_ms_last_1000_frames' is the cost at that map size",
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.machine(),

@@ -52,7 +52,7 @@ class Config(_Section):
 
     descriptor: PluginChoice = PluginChoice(name="phog")
     features: PluginChoice = PluginChoice(name="orb")
-    index: PluginChoice = PluginChoice(name="obindex")
+    index: PluginChoice = PluginChoice(name="obindex-ivf")
     matcher: PluginChoice = PluginChoice(name="bruteforce")
     detector: DetectorConfig = DetectorConfig()
 

@@ -98,10 +98,9 @@ def test_deterministic_whatever_the_thread_count(threads):
     query = flip_bits(rng, images[6], 9)
     before = faiss.omp_get_max_threads()
     try:
-        faiss.omp_set_num_threads(1)
-        reference = build("obindex-ivf", images).search(query, 0.8)
-        faiss.omp_set_num_threads(threads)
-        again = build("obindex-ivf", images).search(query, 0.8)
+        reference = build("obindex-ivf", images, threads=1).search(query, 0.8)
+        again = build("obindex-ivf", images, threads=threads).search(query, 0.8)
+        assert faiss.omp_get_max_threads() == threads
     finally:
         faiss.omp_set_num_threads(before)
     assert again == reference and reference
@@ -145,3 +144,53 @@ def test_postings_score_equals_tf_idf_over_all_pairs():
     idf = np.log(len(holdings) / np.maximum(df, 1))
     expected = np.array([sum(counts[w] * idf[w] for w in h) for h in holdings])
     assert np.allclose(p.score(votes), expected)
+
+
+def test_add_after_a_search_equals_an_add_without_one():
+    """The merge step reuses the frame's search when it can; a rebuild that never searched agrees."""
+    images, rng = sequence(8, images=15)
+    searched = plugins.create("index", "obindex-ivf")
+    plain = plugins.create("index", "obindex-ivf")
+    for i, d in enumerate(images):
+        searched.search(d, 0.8)
+        searched.search(flip_bits(rng, d, 3), 0.8)  # a different array: not reused for the add
+        searched.search(d, 0.8)
+        searched.add(i, d)
+        plain.add(i, d)
+    assert searched.words == plain.words
+    for name in ("df", "head", "pair_image", "pair_next"):
+        assert np.array_equal(getattr(searched._postings, name).view, getattr(plain._postings, name).view)
+    query = flip_bits(rng, images[4], 8)
+    assert searched.search(query, 0.8) == plain.search(query, 0.8)
+
+
+def test_new_words_go_to_the_list_of_their_nearest_centroid():
+    rng = np.random.default_rng(9)
+    d = random_descriptors(rng, 300)
+    index = plugins.create("index", "obindex-ivf", merge_distance=0)
+    index.add(0, d)
+    nearest = shared_quantizer("orb1024").assign(d, index.nprobe)[1][:, 0]
+    invlists = index._words.invlists
+    listed = np.full(d.shape[0], -1)
+    for lst in range(NLIST):
+        n = invlists.list_size(lst)
+        if n:
+            ids = faiss.rev_swig_ptr(invlists.get_ids(lst), n)
+            listed[ids] = lst
+    assert index.words == d.shape[0] and np.array_equal(listed, nearest)
+
+
+def test_threads_option_sets_faiss_threads():
+    before = faiss.omp_get_max_threads()
+    try:
+        plugins.create("index", "obindex-ivf", threads=2)
+        assert faiss.omp_get_max_threads() == 2
+        plugins.create("index", "obindex", threads=1)
+        assert faiss.omp_get_max_threads() == 1
+        faiss.omp_set_num_threads(2)
+        plugins.create("index", "obindex-ivf", threads=None)  # leaves the setting alone
+        assert faiss.omp_get_max_threads() == 2
+        with pytest.raises(PluginError, match="threads"):
+            plugins.create("index", "obindex-ivf", threads=0)
+    finally:
+        faiss.omp_set_num_threads(before)

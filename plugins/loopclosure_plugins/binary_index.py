@@ -24,9 +24,10 @@ class InvertedBinaryIndex:
     location's size (``obindex-ivf`` is the sub-linear variant).
     """
 
-    def __init__(self, merge_distance: int = 40, max_distance: int = 80) -> None:
+    def __init__(self, merge_distance: int = 40, max_distance: int = 80, threads: int | None = 1) -> None:
         if merge_distance < 0 or max_distance < 1:
             raise ValueError("merge_distance must be >= 0 and max_distance >= 1")
+        set_faiss_threads(threads)
         self.merge_distance = merge_distance
         self.max_distance = max_distance
         self._words = None  # faiss.IndexBinaryFlat, built on the first add (descriptor size known then)
@@ -72,6 +73,22 @@ class InvertedBinaryIndex:
         k = 2 if self._words.ntotal >= 2 else 1
         dist, nearest = self._words.search(descriptors, k)
         return scores_by_image(self._postings, self._images, dist, nearest, self.max_distance, ratio)
+
+
+def set_faiss_threads(threads: int | None) -> None:
+    """Set faiss's OpenMP thread count for the process (None: leave it as it is).
+
+    One thread is the default: a frame's searches are small (a thousand descriptors), results do
+    not depend on the count, and on a machine whose cores are busy with other work, OpenMP's
+    waiting threads cost far more than they save.
+    """
+    if threads is None:
+        return
+    if threads < 1:
+        raise ValueError("threads must be >= 1 (or None to leave faiss's setting)")
+    import faiss
+
+    faiss.omp_set_num_threads(int(threads))
 
 
 def ratio_test(dist: np.ndarray, nearest: np.ndarray, max_distance: int, ratio: float) -> np.ndarray:

@@ -12,6 +12,13 @@ two nearest words, TF-IDF votes) with the nearest words found among the probed l
 with ``nprobe == nlist``, approximate otherwise. Everything is deterministic: the centroids
 are fixed data, assignment and list scans do not depend on the thread count, and a map
 rebuilt by re-adding its images in order gets the same lists bit for bit.
+
+Adding an image reuses what the frame already computed: the descriptors' coarse assignment
+places new words in their nearest list (``add_core``, no second quantisation), and when the
+location was just searched with the same descriptors, the merge step takes the nearest words
+from that search instead of scanning the lists again. The merge step always asks for the
+same number of neighbours as a search does, so a rebuild that never searched finds the same
+nearest words as the run that did.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from loopclosure import hookimpl
 from loopclosure.errors import PluginError
 
 from .binary_centroids import load_centroids
-from .binary_index import scores_by_image
+from .binary_index import scores_by_image, set_faiss_threads
 from .binary_postings import Postings
 
 
@@ -73,10 +80,11 @@ def shared_quantizer(name: str) -> SharedQuantizer:
 class IVFBinaryIndex:
     """Merged binary words in inverted lists over shared coarse centroids, with postings and TF-IDF votes."""
 
-    def __init__(self, merge_distance: int = 40, max_distance: int = 80, nprobe: int = 16,
-                 centroids: str = "orb1024") -> None:
+    def __init__(self, merge_distance: int = 40, max_distance: int = 80, nprobe: int = 8,
+                 centroids: str = "orb1024", threads: int | None = 1) -> None:
         if merge_distance < 0 or max_distance < 1:
             raise ValueError("merge_distance must be >= 0 and max_distance >= 1")
+        set_faiss_threads(threads)
         self.quantizer = shared_quantizer(centroids)
         if not 1 <= nprobe <= self.quantizer.nlist:
             raise ValueError(f"nprobe must be in [1, {self.quantizer.nlist}] (the number of centroids)")
@@ -87,6 +95,7 @@ class IVFBinaryIndex:
         self._words = None  # faiss.IndexBinaryIVF, built on the first add
         self._images: list[int] = []
         self._postings = Postings()
+        self._last_search: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return len(self._images)
@@ -109,9 +118,17 @@ class IVFBinaryIndex:
                 "trained for these features (python -m loopclosure_plugins.binary_centroids)")
         return descriptors
 
-    def _nearest(self, descriptors: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def _nearest(self, descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The two nearest words of each descriptor (one while the index holds a single word)."""
+        ntotal = int(self._words.ntotal)
+        last = self._last_search
+        if (last is not None and last[0] == ntotal and last[1].shape == descriptors.shape
+                and np.array_equal(last[1], descriptors)):
+            return last[2], last[3]
         centroid_dist, lists = self.quantizer.assign(descriptors, self.nprobe)
-        return self._words.search_preassigned(descriptors, k, lists, centroid_dist)
+        dist, nearest = self._words.search_preassigned(descriptors, 2 if ntotal >= 2 else 1, lists, centroid_dist)
+        self._last_search = (ntotal, descriptors.copy(), dist, nearest)
+        return dist, nearest
 
     def add(self, image: int, descriptors: np.ndarray) -> None:
         import faiss
@@ -125,23 +142,27 @@ class IVFBinaryIndex:
         self._images.append(image)
         word_ids = np.full(descriptors.shape[0], -1, dtype=np.int64)
         if self._words.ntotal and descriptors.shape[0]:
-            dist, nearest = self._nearest(descriptors, 1)
+            dist, nearest = self._nearest(descriptors)
             close = (nearest[:, 0] >= 0) & (dist[:, 0] <= self.merge_distance)
             word_ids[close] = nearest[close, 0]
         fresh = word_ids < 0
         if fresh.any():
             start = self._words.ntotal
             ids = np.arange(start, start + int(fresh.sum()), dtype=np.int64)
-            self._words.add_with_ids(np.ascontiguousarray(descriptors[fresh]), ids)
+            codes = np.ascontiguousarray(descriptors[fresh])
+            # each new word goes to its nearest centroid's list, from the assignment already made
+            lists = np.ascontiguousarray(self.quantizer.assign(descriptors, self.nprobe)[1][fresh, 0])
+            self._words.add_core(ids.size, faiss.swig_ptr(codes), faiss.swig_ptr(ids), faiss.swig_ptr(lists))
             word_ids[fresh] = ids
             self._postings.new_words(ids.size)
         self._postings.add_image(word_ids)
+        self._last_search = None
 
     def search(self, descriptors: np.ndarray, ratio: float) -> dict[int, float]:
         if self._words is None or self._words.ntotal == 0 or descriptors.shape[0] == 0:
             return {}
         descriptors = self._checked(descriptors)
-        dist, nearest = self._nearest(descriptors, 2 if self._words.ntotal >= 2 else 1)
+        dist, nearest = self._nearest(descriptors)
         return scores_by_image(self._postings, self._images, dist, nearest, self.max_distance, ratio)
 
 
