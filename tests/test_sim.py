@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
 from loopclosure.sim import textures as tx
-from loopclosure.sim.groundtruth import LoopCriterion, format_csv, format_ranges, loops_from_poses
+from loopclosure.sim.groundtruth import (LoopCriterion, facade_views, format_csv, format_ranges, loops_from_poses,
+                                        loops_from_views, view_overlap)
 from loopclosure.sim.sequence import SimConfig, SimSequence
 from loopclosure.sim.world import World, WorldParams
 
@@ -112,11 +115,12 @@ def test_same_seed_same_bytes_and_different_seed_differs() -> None:
     assert a.image(45).gray.tobytes() != c.image(45).gray.tobytes()
 
 
-def test_ground_truth_loops_follow_the_criterion(seq: SimSequence) -> None:
-    crit = LoopCriterion(radius=5.0, max_angle=30.0, exclude_s=20.0)
+def test_pose_rule_follows_the_criterion(seq: SimSequence) -> None:
+    crit = LoopCriterion(radius=5.0, max_angle=30.0, exclude_s=20.0, overlap=None)
     tr = seq.trajectory
     xy = seq.positions()
     loops = loops_from_poses(xy, tr.yaw, tr.t, crit)
+    assert loops == seq.ground_truth_loops(crit)
     assert any(loops)
     rng = np.random.default_rng(0)
     for i in rng.choice(len(loops), 60, replace=False):
@@ -124,6 +128,90 @@ def test_ground_truth_loops_follow_the_criterion(seq: SimSequence) -> None:
             true = (np.hypot(*(xy[i] - xy[j])) <= crit.radius and tr.t[j] <= tr.t[i] - crit.exclude_s
                     and np.cos(tr.yaw[i] - tr.yaw[j]) >= np.cos(np.radians(crit.max_angle)))
             assert (j in loops[i]) == true
+
+
+def test_ground_truth_loops_are_the_radius_pairs_and_the_overlapping_views(seq: SimSequence) -> None:
+    crit = LoopCriterion()
+    tr = seq.trajectory
+    xy = seq.positions()
+    views = seq.facade_views(crit)
+    loops = seq.ground_truth_loops(crit)
+    pose = loops_from_poses(xy, tr.yaw, tr.t, crit)
+    assert all(set(p) <= set(row) for p, row in zip(pose, loops))  # the 10 m radius pairs stay loops
+    assert sum(map(len, loops)) > sum(map(len, pose))  # and farther views of the same facades join them
+    rng = np.random.default_rng(1)
+    cos_max = np.cos(np.radians(crit.max_angle))
+    far_loops = 0
+    for i in rng.choice(len(loops), 40, replace=False):
+        for j in range(i):
+            admissible = tr.t[j] <= tr.t[i] - crit.exclude_s and np.cos(tr.yaw[i] - tr.yaw[j]) >= cos_max
+            near = np.hypot(*(xy[i] - xy[j])) <= crit.radius
+            shared = view_overlap(views, i, j) >= crit.overlap
+            assert (j in loops[i]) == (admissible and (near or shared)), (i, j)
+            far_loops += admissible and shared and not near
+    assert far_loops > 0
+
+
+def test_facade_cells_are_what_the_renderer_shows(seq: SimSequence) -> None:
+    """Every facade the camera's columns show within range lies in the cells the view sees."""
+    from loopclosure.sim.raycast import cast
+
+    crit = LoopCriterion()
+    views = seq.facade_views(crit)
+    walls = seq.world.walls
+    first = np.concatenate([[0], np.cumsum(np.maximum(1, np.ceil(walls.length / crit.cell).astype(int)))])
+    for i in (40, 200, 333):
+        x, y, yaw = seq.trajectory.x[i], seq.trajectory.y[i], seq.trajectory.yaw[i]
+        xn = (np.arange(640) + 0.5 - 320) / (seq.camera.focal_ratio * 640)  # the renderer's columns
+        hits = cast(walls, np.array([x, y]), yaw - np.arctan(xn), crit.view_range, np.array([np.cos(yaw), np.sin(yaw)]))
+        shown = hits.wall >= 0
+        cells = first[hits.wall[shown]] + np.minimum(hits.u[shown] // crit.cell, first[hits.wall[shown] + 1]
+                                                      - first[hits.wall[shown]] - 1).astype(int)
+        seen = set(views.visible[i].indices.tolist())
+        assert np.mean([c in seen for c in cells]) > 0.99
+        assert len(seen - set(cells.tolist())) < 0.1 * len(seen)  # and little that no column shows
+        assert views.samples[i].sum() == views.seen[i] and 20 <= views.seen[i] <= crit.rays
+
+
+LONG = WorldParams(blocks_x=2, blocks_y=2, block_min=200.0, block_max=210.0)
+
+
+def _drive_by(world: World, xy: list, yaw: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cameras at ``xy`` heading ``yaw``, a minute apart (so none is recent)."""
+    return np.array(xy, float), np.array(yaw, float), 60.0 * np.arange(len(xy))
+
+
+def test_a_view_of_the_same_facades_15_m_on_is_a_loop() -> None:
+    world = World(0, LONG)
+    crit = LoopCriterion()
+    y = world.street_y[1] - 2.0  # eastbound in the right lane of a 200 m block
+    x = world.street_x[0] + 70.0
+    # earlier views at x, then later ones 5, 15, 30 m further on and 15 m behind
+    xy, yaw, t = _drive_by(world, [(x, y), (x + 5, y), (x + 15, y), (x + 30, y), (x - 15, y)], [0.0] * 5)
+    views = facade_views(world.walls, xy, yaw, 0.58, crit)
+    loops = loops_from_views(views, xy, yaw, t, crit)
+    assert 0 in loops[1]  # within the radius
+    assert 0 in loops[2] and view_overlap(views, 2, 0) >= crit.overlap  # 15 m on: outside the radius, same facades
+    assert 0 not in loops[3] and view_overlap(views, 3, 0) < 0.3  # 30 m on: a different stretch of street
+    assert 0 not in loops[4]  # 15 m behind: its near facades are behind the earlier camera
+    assert 0 not in loops_from_poses(xy, yaw, t, crit)[2]  # the pose rule alone misses the 15 m pair
+    # the same spot seen the other way round is not a loop, however much facade both see
+    xy2, yaw2, t2 = _drive_by(world, [(x, y), (x + 3, y + 4.0)], [0.0, np.pi])
+    assert loops_from_views(facade_views(world.walls, xy2, yaw2, 0.58, crit), xy2, yaw2, t2, crit)[1] == []
+
+
+def test_views_along_different_streets_are_not_loops() -> None:
+    world = World(3, SMALL)
+    crit = LoopCriterion()
+    x = world.street_x[1] + 20.0
+    # eastbound on two parallel streets a block apart: each sees its own face of the block between
+    xy, yaw, t = _drive_by(world, [(x, world.street_y[1] - 2.0), (x, world.street_y[2] - 2.0),
+                                   (x + 8.0, world.street_y[1] - 2.0)], [0.0, 0.0, 0.0])
+    views = facade_views(world.walls, xy, yaw, 0.58, crit)
+    assert np.hypot(*(xy[1] - xy[0])) < 2 * crit.view_range
+    assert view_overlap(views, 1, 0) == 0.0 and view_overlap(views, 0, 1) == 0.0
+    loops = loops_from_views(views, xy, yaw, t, crit)
+    assert loops[1] == [] and loops[2] == [0]  # the second street is not a loop; 8 m on along the first is
 
 
 def test_ground_truth_csv_ranges() -> None:
@@ -161,5 +249,9 @@ def test_st_lucia_length_sequence_is_lazy() -> None:
     assert s.trajectory.x.nbytes < 1_000_000
     frame = s[21814]
     assert frame.image.shape == (48, 64) and frame.timestamp == pytest.approx(2181.4)
-    loops = s.ground_truth_loops()
+    start = time.perf_counter()
+    loops = s.ground_truth_loops()  # rays only: nothing is rendered
+    assert time.perf_counter() - start < 120
     assert sum(bool(r) for r in loops) > 1000
+    pose = s.ground_truth_loops(LoopCriterion(overlap=None))
+    assert all(set(p) <= set(row) for p, row in zip(pose, loops))

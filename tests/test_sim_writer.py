@@ -61,7 +61,18 @@ def test_layout_files(written) -> None:
     first = np.loadtxt(root / "poses.txt")[0].reshape(3, 4)
     np.testing.assert_allclose(first, np.eye(4)[:3], atol=1e-12)
     assert json.loads((out / "world.json").read_text())["frames"] == len(seq)
-    assert (out / "groundtruth" / "loops.csv").read_text().count("\n") == len(seq) + 4
+    csv = (out / "groundtruth" / "loops.csv").read_text()
+    assert csv.count("\n") == len(seq) + 4
+    # the ground truth is the sequence's own, and says which criterion made it
+    from loopclosure.evaluation.groundtruth import read_loops_txt
+    from loopclosure.sim.groundtruth import LoopCriterion
+
+    crit = LoopCriterion()
+    assert crit.describe() in csv
+    assert json.loads((out / "world.json").read_text())["ground_truth"]["overlap"] == crit.overlap
+    rows = seq.ground_truth_loops(crit)
+    written = read_loops_txt(out / "groundtruth" / "loops.txt")
+    assert [written.matches(i).tolist() for i in range(len(seq))] == rows
     # the generic KITTI loader and the sim loader read it as well
     kitti = open_source(f"kitti:{root}")
     assert len(kitti) == len(seq)
@@ -98,6 +109,10 @@ def test_sim_command(tmp_path: Path) -> None:
     assert bad.exit_code != 0
 
 
+def saved_seed(run: Path) -> int:
+    return json.loads((run / "world.json").read_text())["config"]["seed"]
+
+
 @pytest.mark.slow
 def test_demo_writes_the_run_folder_with_precision_and_recall(tmp_path: Path) -> None:
     from loopclosure.sim.demo import run_demo
@@ -109,5 +124,16 @@ def test_demo_writes_the_run_folder_with_precision_and_recall(tmp_path: Path) ->
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["frames"] == 240 and "recall" in saved and "precision" in saved
     assert summary["ground_truth_queries"] > 0
-    # the second lap is found; a detection may still pair views 10-20 m apart (outside the pose criterion)
-    assert summary["recall"] > 0.5 and summary["precision"] >= 0.9
+    # scored against the view criterion, and the written ground truth is the sequence's
+    from loopclosure.evaluation.groundtruth import read_loops_txt
+    from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
+    from loopclosure.sim.groundtruth import LoopCriterion
+
+    crit = LoopCriterion()
+    assert saved["ground_truth"]["overlap"] == crit.overlap and saved["ground_truth"]["rule"] == crit.describe()
+    seq = SimSequence(SimConfig(frames=240, seed=saved_seed(tmp_path), width=320, height=240, world=DEMO_WORLD,
+                                drive=DEMO_DRIVE))
+    truth = read_loops_txt(tmp_path / "groundtruth" / "loops.txt")
+    assert [truth.matches(i).tolist() for i in range(240)] == seq.ground_truth_loops(crit)
+    # the second lap is found, and every detection sees the facades of its match
+    assert summary["recall"] > 0.5 and summary["precision"] == 1.0

@@ -28,7 +28,7 @@ DEMO_WORLD = WorldParams(blocks_x=3, blocks_y=3, block_min=30.0, block_max=45.0)
 DEMO_DRIVE = DriveParams(fps=5.0, repeat_probability=0.6, transfer_probability=0.2)
 DEMO_FRAMES = 400
 DEMO_SEED = 2
-MARGIN = 0  # the ground truth comes from exact poses: no tolerance around it
+MARGIN = 0  # the ground truth comes from exact poses and geometry: no tolerance around it
 
 
 @dataclass
@@ -55,15 +55,15 @@ def detect_step(ctx: DemoContext) -> dict:
 
 
 def score_step(ctx: DemoContext) -> dict:
-    """Precision and recall of the detected loops against the pose ground truth."""
+    """Precision and recall of the detected loops against the ground truth of the generated views."""
     from ..evaluation.groundtruth import GroundTruth
     from ..evaluation.metrics import evaluate_loops
 
-    truth = GroundTruth.from_rows(ctx.ground_truth, n=len(ctx.sequence), source="simulated poses")
+    truth = GroundTruth.from_rows(ctx.ground_truth, n=len(ctx.sequence), source="simulated views")
     counts = evaluate_loops(ctx.run.loops(), truth, margin=MARGIN)
     return {"precision": counts.precision, "recall": counts.recall, "tp": counts.tp, "fp": counts.fp,
             "fn": counts.fn, "tn": counts.tn, "margin": MARGIN, "ground_truth_queries": counts.tp + counts.fn,
-            "ground_truth": dict(ctx.criterion.__dict__)}
+            "ground_truth": gt.criterion_record(ctx.criterion)}
 
 
 def plot_step(ctx: DemoContext) -> dict:
@@ -94,13 +94,12 @@ def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width:
     sim = SimConfig(frames=frames, seed=seed, width=width, height=height, world=DEMO_WORLD, drive=DEMO_DRIVE)
     ctx = DemoContext(out=out, sequence=SimSequence(sim), config=config or Config(), criterion=gt.LoopCriterion(),
                       on_frame=on_frame)
-    tr = ctx.sequence.trajectory
-    ctx.ground_truth = gt.loops_from_poses(ctx.sequence.positions(), tr.yaw, tr.t, ctx.criterion)
+    ctx.ground_truth = ctx.sequence.ground_truth_loops(ctx.criterion)
     names = [f"{i:06d}.png" for i in range(frames)]
     atomic_write_text(out / "groundtruth" / "loops.txt", gt.format_htmap(ctx.ground_truth))
     atomic_write_text(out / "groundtruth" / "loops.csv", gt.format_csv(ctx.ground_truth, names, ctx.criterion))
     atomic_write_text(out / "world.json", json.dumps({"config": sim.as_dict(), "world": ctx.sequence.world.describe(),
-                                                      "ground_truth": ctx.criterion.__dict__}, indent=2) + "\n")
+                                                      "ground_truth": gt.criterion_record(ctx.criterion)}, indent=2) + "\n")
     extra: dict = {"source": f"sim demo (seed {seed}, {frames} frames, {width}x{height})"}
     for step in steps:
         extra.update(step(ctx))

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..types import Frame
-from .groundtruth import LoopCriterion, loops_from_poses
+from .groundtruth import FacadeViews, LoopCriterion, facade_views, loops_from_views
 from .lidar import Lidar, Scan, scan
 from .noise import rng_for
 from .render import Camera, CameraImage, Lighting, TextureBank, render
@@ -53,6 +53,15 @@ def _transform(rotation: np.ndarray, translation) -> np.ndarray:
     return T
 
 
+def _criterion_value(key: str, value):
+    """A ground-truth option as given in a source spec (``?radius=5``) or in code."""
+    if not isinstance(value, str):
+        return value
+    if key == "overlap" and value.lower() == "none":
+        return None
+    return int(value) if key == "rays" else float(value)
+
+
 class SimSequence:
     """A FrameSource over a generated drive; also renders LiDAR scans and reports poses."""
 
@@ -89,16 +98,28 @@ class SimSequence:
     def positions(self) -> np.ndarray:
         return np.stack([self.trajectory.x, self.trajectory.y], axis=1)
 
-    def ground_truth_loops(self, criterion: LoopCriterion = LoopCriterion()) -> list[list[int]]:
+    def facade_views(self, criterion: LoopCriterion = LoopCriterion()) -> FacadeViews:
+        """The facade cells each camera sees (rays only: nothing is rendered)."""
         tr = self.trajectory
-        return loops_from_poses(self.positions(), tr.yaw, tr.t, criterion)
+        return facade_views(self.world.walls, self.positions(), tr.yaw, self.camera.focal_ratio, criterion)
 
-    def ground_truth(self, radius: float = 10.0, max_angle: float = 45.0, exclude_s: float = 20.0):
-        """The true loops as an evaluation ``GroundTruth`` (see ``groundtruth.LoopCriterion``)."""
+    def ground_truth_loops(self, criterion: LoopCriterion = LoopCriterion()) -> list[list[int]]:
+        """For each image, the earlier images that are true loops (see ``groundtruth.LoopCriterion``)."""
+        tr = self.trajectory
+        views = None if criterion.overlap is None else self.facade_views(criterion)
+        return loops_from_views(views, self.positions(), tr.yaw, tr.t, criterion)
+
+    def ground_truth(self, **criterion):
+        """The true loops as an evaluation ``GroundTruth``; keywords override ``LoopCriterion``'s fields."""
         from ..evaluation.groundtruth import GroundTruth
+        from ..errors import InputError
 
-        rows = self.ground_truth_loops(LoopCriterion(radius, max_angle, exclude_s))
-        return GroundTruth.from_rows(rows, n=len(self), source=f"{self.name} poses")
+        try:
+            crit = LoopCriterion(**{k: _criterion_value(k, v) for k, v in criterion.items()})
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"ground truth of {self.name}: {exc}") from None
+        rows = self.ground_truth_loops(crit)
+        return GroundTruth.from_rows(rows, n=len(self), source=f"{self.name} views ({crit.describe()})")
 
     # --- sensors -------------------------------------------------------------------------
 

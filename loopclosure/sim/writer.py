@@ -122,7 +122,7 @@ def write_sequence(seq: SimSequence, out: Path, color: bool = True, lidar: bool 
                     on_progress(done, n)
     names = [f"{i:06d}.png" for i in range(n)]
     tr = seq.trajectory
-    loops = gt.loops_from_poses(seq.positions(), tr.yaw, tr.t, criterion)
+    loops = seq.ground_truth_loops(criterion)
     atomic_write_text(out / "groundtruth" / "loops.txt", gt.format_htmap(loops))
     atomic_write_text(out / "groundtruth" / "loops.csv", gt.format_csv(loops, names, criterion))
     atomic_write_text(root / "calib.txt", kitti_calib(seq))
@@ -131,6 +131,6 @@ def write_sequence(seq: SimSequence, out: Path, color: bool = True, lidar: bool 
     atomic_write_text(root / "poses.txt", poses)
     atomic_write_text(out / "poses" / f"{SEQUENCE}.txt", poses)
     meta = {"config": seq.config.as_dict(), "world": seq.world.describe(), "labels": LABEL_NAMES,
-            "ground_truth": criterion.__dict__, "frames": n, "fps": seq.fps, "color": color, "lidar": lidar}
+            "ground_truth": gt.criterion_record(criterion), "frames": n, "fps": seq.fps, "color": color, "lidar": lidar}
     atomic_write_text(out / "world.json", json.dumps(meta, indent=2) + "\n")
     return root
