@@ -158,3 +158,22 @@ def test_translation_direction_check():
     assert "rotation disagrees" in verify_registration(turned, np.eye(3), params)
     unconverged = RegistrationResult(np.eye(4), 0.8, 1000, 0.1, (0.3, 0.0), np.eye(6))
     assert "did not converge" in verify_registration(unconverged, None, params)
+
+
+def test_loop_errors_compare_lidar_constraints_with_camera_ground_truth():
+    """summary.json's loop_error: a constraint in the LiDAR frame against camera-frame KITTI poses."""
+    from loopclosure_slam.pipeline import loop_errors
+
+    rng = np.random.default_rng(6)
+    T_cam_velo = random_pose(rng, 1.0)
+    T_velo_cam = invert(T_cam_velo)
+    velo = [random_pose(rng), random_pose(rng)]
+    cam = np.stack([T_cam_velo @ T @ T_velo_cam for T in velo])  # the same rig motion seen by the camera
+    exact = LoopConstraint(0, 1, relative(velo[0], velo[1]), np.eye(6), 50, 1.0)
+    assert np.allclose(loop_errors([exact], cam, T_cam_velo), 0, atol=1e-6)
+    off = LoopConstraint(0, 1, exact.T_i_j @ make_pose(t=[0.3, 0, 0]), np.eye(6), 50, 1.0)
+    assert np.allclose(loop_errors([off], cam, T_cam_velo)[0], (0.3, 0.0), atol=1e-6)
+    # the inverse direction is an error, not an equivalent statement
+    assert loop_errors([LoopConstraint(0, 1, invert(exact.T_i_j), np.eye(6), 50, 1.0)], cam, T_cam_velo)[0][0] > 0.1
+    camera_only = LoopConstraint(0, 1, exact.T_i_j, np.eye(6), 50, 1.0, metric=False)
+    assert loop_errors([camera_only], cam, T_cam_velo) == []

@@ -77,3 +77,18 @@ def test_command_reports_bad_input_in_one_line(tmp_path, capsys):
         main(["slam", str(tmp_path), "--out", str(tmp_path / "out"), "--kernel", "l1"])
     assert exit_info.value.code == 1
     assert "--kernel" in capsys.readouterr().err
+
+
+def test_a_dataset_root_with_one_sequence_stands_for_it(tmp_path):
+    """``loopclosure sim --out ROOT`` writes ROOT/sequences/00: ``slam ROOT`` opens that sequence."""
+    from loopclosure.errors import InputError
+
+    seq = tmp_path / "sequences" / "00"
+    (seq / "velodyne").mkdir(parents=True)
+    np.zeros((10, 4), np.float32).tofile(seq / "velodyne" / "000000.bin")
+    with pytest.raises(InputError, match="no camera folder") as info:
+        open_sequence(tmp_path)
+    assert str(seq) in str(info.value)
+    (tmp_path / "sequences" / "01" / "velodyne").mkdir(parents=True)
+    with pytest.raises(InputError, match="2 sequences"):
+        open_sequence(tmp_path)

@@ -1,9 +1,14 @@
 """A verified visual loop becomes a metric constraint by registering the two keyframes' scans.
 
 Registration is KISS-ICP's point-to-voxel-map ICP (its pybind registration and voxel hash map),
-run coarse to fine from a seed whose rotation comes from the image pair. A constraint is kept
-only when the ICP converged to a fixed point, enough of the source scan overlaps the target and
-the LiDAR rotation agrees with the camera's; otherwise the pair is rejected with its reason.
+run coarse to fine from a seed whose rotation comes from the image pair, then refined
+point-to-plane against the target's well-defined local planes. The refinement matters: a
+point-to-point ICP between two scans of flat ground locks the scans' rings of ground returns
+onto each other, i.e. onto zero translation, and slides along parallel facades only
+reluctantly; point-to-plane residuals leave both directions to the points that constrain them.
+A constraint is kept only when the refinement converged to a fixed point, enough of the source
+scan overlaps the target, registrations from different seeds agree, and the LiDAR rotation and
+translation direction agree with the camera's; otherwise the pair is rejected with its reason.
 """
 
 from __future__ import annotations
@@ -29,7 +34,15 @@ class RegistrationParams:
     # correspondence in the neighbouring voxels, so metre-sized seed errors need coarse voxels
     stages_m: tuple[tuple[float, float], ...] = ((4.0, 4.0), (2.0, 2.0), (1.0, 1.0), (0.5, 0.5))
     max_iterations: int = 500
-    normal_neighbours: int = 10  # target points per local plane fit (point-to-plane information)
+    # point-to-plane refinement: correspondence distance per stage (m), Cauchy scale of the
+    # residuals (m), Gauss-Newton iterations per stage
+    plane_stages_m: tuple[float, ...] = (2.0, 1.0, 0.5)
+    plane_kernel_m: float = 0.2
+    plane_iterations: int = 15
+    normal_neighbours: int = 12  # target points per local plane fit
+    # a local plane is used only when its normal is well defined: smallest/middle eigenvalue of
+    # the neighbourhood's scatter below this (points along one LiDAR ring have no plane)
+    max_planarity_ratio: float = 0.1
     inlier_distance_m: float = 0.5
     min_overlap: float = 0.3
     min_inliers: int = 200
@@ -41,6 +54,11 @@ class RegistrationParams:
     # translation seeds along the camera's direction (metres): ICP in a street of parallel
     # facades barely moves along the street, so it is started at several distances
     direction_seeds_m: tuple[float, ...] = (0.0, 1.5, 3.0)
+    # seeds that end as good fits (overlap within this fraction of the best) must agree within
+    # the tolerances below, or the registration is ambiguous (e.g. along a featureless street)
+    ambiguity_overlap_ratio: float = 0.9
+    ambiguity_translation_m: float = 0.3
+    ambiguity_rotation_deg: float = 1.0
     fixed_point_translation_m: float = 0.05
     fixed_point_rotation_deg: float = 0.5
     # model error added to the fit covariance: ICP residuals are correlated, so the
@@ -106,7 +124,7 @@ class RegistrationResult:
     overlap: float
     inliers: int
     rmse_m: float
-    fixed_point_shift: tuple[float, float]  # (m, deg) moved by one more fine ICP from the result
+    fixed_point_shift: tuple[float, float]  # (m, deg) moved by one more refinement from the result
     information: np.ndarray
 
 
@@ -137,18 +155,22 @@ def point_to_plane_hessian(source_points: np.ndarray, source_normals: np.ndarray
 
 
 def fit_information(source_points: np.ndarray, target_normals: np.ndarray, T: np.ndarray,
-                    matched: np.ndarray, params: RegistrationParams) -> np.ndarray:
+                    matched: np.ndarray, params: RegistrationParams,
+                    weights: np.ndarray | None = None) -> np.ndarray:
     """Information = (cov_fit + floor)^-1 with cov_fit = sigma^2 H^-1 from the point-to-plane fit.
 
     ``source_points`` (source frame) are matched to ``matched`` target points with plane normals
-    ``target_normals`` (target frame) under the pose T. sigma is the RMS point-to-plane residual;
-    the floor (model error) keeps correlated residuals from making the constraint absurdly
-    confident; a degenerate direction keeps ~zero information.
+    ``target_normals`` (target frame) under the pose T, with robust ``weights`` (default 1).
+    sigma is the (weighted) RMS point-to-plane residual; the floor (model error) keeps correlated
+    residuals from making the constraint absurdly confident; a degenerate direction keeps ~zero
+    information.
     """
+    w = np.ones(len(source_points)) if weights is None else np.asarray(weights, np.float64)
     residual = np.einsum("ij,ij->i", transform_points(T, source_points) - matched, target_normals)
-    sigma = max(float(np.sqrt(np.mean(residual**2))), 1e-3)
+    sigma = max(float(np.sqrt(np.sum(w * residual**2) / max(np.sum(w), 1e-12))), 1e-3)
     source_normals = target_normals @ T[:3, :3]  # rows: R^T n
-    H = point_to_plane_hessian(source_points, source_normals) / sigma**2
+    J = np.hstack([np.cross(source_points, source_normals), source_normals])
+    H = (J * w[:, None]).T @ J / sigma**2
     cov_fit = np.linalg.inv(H + 1e-9 * np.eye(6))
     floor = np.diag([np.radians(params.sigma_floor_rotation_deg) ** 2] * 3
                     + [params.sigma_floor_translation_m**2] * 3)
@@ -156,54 +178,110 @@ def fit_information(source_points: np.ndarray, target_normals: np.ndarray, T: np
     return (info + info.T) / 2
 
 
+class PlaneTarget:
+    """A target cloud with the unit normals of its local planes, for point-to-plane ICP.
+
+    A point's normal is the least-scatter direction of its ``normal_neighbours`` nearest points;
+    it is kept only where that direction is well defined (a plane, not a line of points along a
+    LiDAR ring nor a blob).
+    """
+
+    def __init__(self, cloud: np.ndarray, params: RegistrationParams) -> None:
+        self.params = params
+        self.cloud = np.asarray(cloud, np.float64)
+        self.tree = cKDTree(self.cloud)
+        k = min(params.normal_neighbours, len(self.cloud))
+        _, nbr = self.tree.query(self.cloud, k=k)
+        pts = self.cloud[nbr.reshape(len(self.cloud), -1)]
+        centred = pts - pts.mean(axis=1, keepdims=True)
+        evals, evecs = np.linalg.eigh(np.einsum("mki,mkj->mij", centred, centred))
+        self.normals = evecs[:, :, 0]
+        self.planar = (k >= 3) & (evals[:, 0] < params.max_planarity_ratio * evals[:, 1])
+
+    def matches(self, source: np.ndarray, T: np.ndarray, max_distance: float):
+        """(source mask, target index) of the source points whose nearest target point under T
+        lies within ``max_distance`` and has a plane."""
+        dist, idx = self.tree.query(transform_points(T, source), distance_upper_bound=max_distance)
+        mask = np.isfinite(dist)
+        mask[mask] &= self.planar[idx[mask]]
+        return mask, idx[mask]
+
+    def weights(self, source: np.ndarray, T: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        residual = np.einsum("ij,ij->i", transform_points(T, source) - self.cloud[idx], self.normals[idx])
+        return 1.0 / (1.0 + (residual / self.params.plane_kernel_m) ** 2)  # Cauchy
+
+    def refine(self, source: np.ndarray, T: np.ndarray, stages_m: tuple[float, ...]) -> np.ndarray:
+        """Gauss-Newton point-to-plane ICP (Cauchy-weighted, right-perturbed) from T, per stage."""
+        import gtsam
+
+        p = self.params
+        T = orthonormalize(T)
+        for max_distance in stages_m:
+            for _ in range(p.plane_iterations):
+                mask, idx = self.matches(source, T, max_distance)
+                if mask.sum() < 6:
+                    return T
+                src, n, q = source[mask], self.normals[idx], self.cloud[idx]
+                residual = np.einsum("ij,ij->i", transform_points(T, src) - q, n)
+                w = 1.0 / (1.0 + (residual / p.plane_kernel_m) ** 2)
+                ns = n @ T[:3, :3]  # normals in the source frame
+                J = np.hstack([np.cross(src, ns), ns])
+                H = (J * w[:, None]).T @ J
+                g = (J * w[:, None]).T @ residual
+                # a little damping keeps an unobservable direction (a corridor's axis) still
+                xi = -np.linalg.solve(H + 1e-6 * max(np.trace(H), 1e-9) / 6 * np.eye(6), g)
+                T = orthonormalize(T @ gtsam.Pose3.Expmap(xi).matrix())
+                if np.linalg.norm(xi) < 1e-5:
+                    break
+        return T
+
+
 class ScanRegistration:
-    """KISS-ICP registration of one scan (source) onto another scan or local map (target)."""
+    """KISS-ICP registration of one scan (source) onto another scan or local map (target),
+    refined point-to-plane."""
 
     def __init__(self, params: RegistrationParams | None = None) -> None:
         self.params = params or RegistrationParams()
         self._icp = Registration(max_num_iterations=self.params.max_iterations,
                                  convergence_criterion=1e-4, max_num_threads=1)
 
-    def register(self, target: np.ndarray, source: np.ndarray, seed: np.ndarray) -> RegistrationResult:
+    def register(self, target: np.ndarray, source: np.ndarray, seed: np.ndarray,
+                 plane_target: PlaneTarget | None = None) -> RegistrationResult:
         """Register ``source`` onto ``target`` (both N x 3 in their own frames) from ``seed``
-        (target <- source); return the pose with its overlap, residual and information."""
+        (target <- source); return the pose with its overlap, residual and information.
+        ``plane_target`` reuses the target's planes across seeds."""
         p = self.params
         target = np.asarray(target, np.float64)
         source = np.asarray(source, np.float64)
         T = orthonormalize(seed)
         for voxel, kernel in p.stages_m:
-            T, voxel_map, src = self._align(target, source, T, voxel, kernel)
-        again, _, _ = self._align(target, source, T, *p.stages_m[-1], voxel_map=voxel_map)
+            T = self._align(target, source, T, voxel, kernel)
+        fine = p.voxel_size * 0.5
+        planes = plane_target or self.plane_target(target)
+        src = voxel_down_sample(source, fine)
+        T = planes.refine(src, T, p.plane_stages_m)
+        again = planes.refine(src, T, p.plane_stages_m[-1:])
         shift = pose_error(again, T)
-        cloud = voxel_map.point_cloud()
-        tree = cKDTree(cloud)
-        dist, nearest = tree.query(transform_points(T, src), distance_upper_bound=p.inlier_distance_m)
+        dist, _ = planes.tree.query(transform_points(T, src), distance_upper_bound=p.inlier_distance_m)
         inlier = np.isfinite(dist)
         n = int(inlier.sum())
         rmse = float(np.sqrt(np.mean(dist[inlier] ** 2))) if n else float("inf")
         info = np.zeros((6, 6))
-        if n >= 6:
-            normals = _normals(cloud, tree, nearest[inlier], p.normal_neighbours)
-            info = fit_information(src[inlier], normals, T, cloud[nearest[inlier]], p)
+        mask, idx = planes.matches(src, T, p.plane_stages_m[-1])
+        if mask.sum() >= 6:
+            info = fit_information(src[mask], planes.normals[idx], T, planes.cloud[idx], p,
+                                   planes.weights(src[mask], T, idx))
         return RegistrationResult(T, n / max(len(src), 1), n, rmse, shift, info)
 
-    def _align(self, target, source, T, voxel, kernel, voxel_map=None):
-        if voxel_map is None:
-            voxel_map = VoxelHashMap(voxel_size=voxel, max_distance=self.params.max_range, max_points_per_voxel=20)
-            voxel_map.update(voxel_down_sample(target, voxel * 0.5), np.eye(4))
+    def plane_target(self, target: np.ndarray) -> PlaneTarget:
+        return PlaneTarget(voxel_down_sample(np.asarray(target, np.float64), self.params.voxel_size * 0.5),
+                           self.params)
+
+    def _align(self, target, source, T, voxel, kernel):
+        voxel_map = VoxelHashMap(voxel_size=voxel, max_distance=self.params.max_range, max_points_per_voxel=20)
+        voxel_map.update(voxel_down_sample(target, voxel * 0.5), np.eye(4))
         src = voxel_down_sample(source, voxel * 1.5)
-        T = orthonormalize(self._icp.align_points_to_map(src, voxel_map, T, 3.0 * kernel, kernel))
-        return T, voxel_map, src
-
-
-def _normals(cloud: np.ndarray, tree: cKDTree, index: np.ndarray, k: int) -> np.ndarray:
-    """Unit normals (target frame) of local planes fitted to the k target points around each index."""
-    _, nbr = tree.query(cloud[index], k=min(k, len(cloud)))
-    pts = cloud[nbr]  # M x k x 3
-    centred = pts - pts.mean(axis=1, keepdims=True)
-    cov = np.einsum("mki,mkj->mij", centred, centred)
-    _, vecs = np.linalg.eigh(cov)
-    return vecs[:, :, 0]  # eigenvector of the smallest eigenvalue
+        return orthonormalize(self._icp.align_points_to_map(src, voxel_map, T, 3.0 * kernel, kernel))
 
 
 def verify_registration(result: RegistrationResult, seed_rotation: np.ndarray | None,
@@ -230,6 +308,18 @@ def verify_registration(result: RegistrationResult, seed_rotation: np.ndarray | 
     return None
 
 
+def ambiguity(results: list[RegistrationResult], best: RegistrationResult, params: RegistrationParams) -> str | None:
+    """The reason to reject when seeds ended at different poses that fit about as well as the best."""
+    for r in results:
+        if r is best or r.overlap < params.ambiguity_overlap_ratio * best.overlap:
+            continue
+        dm, ddeg = pose_error(r.T, best.T)
+        if dm > params.ambiguity_translation_m or ddeg > params.ambiguity_rotation_deg:
+            return (f"ambiguous registration (seeds converged {dm:.2f} m, {ddeg:.2f} deg apart "
+                    f"with overlaps {r.overlap:.2f} and {best.overlap:.2f})")
+    return None
+
+
 def scan_constraint(i: int, j: int, scan_i: np.ndarray, scan_j: np.ndarray, seed_T_i_j: np.ndarray,
                     registration: ScanRegistration, *, seed_is_visual: bool, inliers: int = 0,
                     score: float = 0.0, direction: np.ndarray | None = None) -> LoopConstraint | Rejection:
@@ -238,8 +328,9 @@ def scan_constraint(i: int, j: int, scan_i: np.ndarray, scan_j: np.ndarray, seed
     ``seed_T_i_j`` is the initial guess (rotation from the images when ``seed_is_visual``, which
     also enables the camera/LiDAR rotation agreement check). ``direction`` is the unit translation
     direction from the images (sensor frame): ICP then also starts at each of the
-    ``direction_seeds_m`` along it, the registration with the largest overlap is kept, and its
-    translation must agree with the direction.
+    ``direction_seeds_m`` along it, the registration with the largest overlap is kept, the
+    others must agree with it when they fit about as well, and its translation must agree with
+    the direction.
     """
     p = registration.params
     seeds = [seed_T_i_j]
@@ -249,8 +340,11 @@ def scan_constraint(i: int, j: int, scan_i: np.ndarray, scan_j: np.ndarray, seed
             seed = seed_T_i_j.copy()
             seed[:3, 3] = dist * direction
             seeds.append(seed)
-    result = max((registration.register(scan_i, scan_j, seed) for seed in seeds), key=lambda r: r.overlap)
-    reason = verify_registration(result, seed_T_i_j[:3, :3] if seed_is_visual else None, p, direction)
+    planes = registration.plane_target(scan_i)
+    results = [registration.register(scan_i, scan_j, seed, planes) for seed in seeds]
+    result = max(results, key=lambda r: r.overlap)
+    reason = ambiguity(results, result, p) or verify_registration(
+        result, seed_T_i_j[:3, :3] if seed_is_visual else None, p, direction)
     details = {"overlap": round(result.overlap, 3), "inlier_points": result.inliers,
                "rmse_m": round(result.rmse_m, 3) if np.isfinite(result.rmse_m) else None}
     if reason:

@@ -1,6 +1,7 @@
 """A KITTI odometry-layout sequence: camera images, Velodyne scans, calib.txt, optional poses.
 
-Layout (as KITTI ships it and as ``loopclosure sim`` writes it)::
+Layout (as KITTI ships it and as ``loopclosure sim`` writes it; a dataset root with a single
+``sequences/NN`` folder stands for that sequence)::
 
     SEQ/image_0/000000.png (or image_2/)   SEQ/velodyne/000000.bin (float32 x, y, z, reflectance)
     SEQ/calib.txt (P0.., Tr)               SEQ/times.txt (optional)
@@ -89,11 +90,24 @@ def read_poses(path: Path) -> np.ndarray:
     return np.stack([orthonormalize(np.vstack([r.reshape(3, 4), [0, 0, 0, 1]])) for r in rows])
 
 
+def _single_sequence(root: Path) -> Path:
+    """A dataset root holding one sequence (``ROOT/sequences/NN``, as ``loopclosure sim`` writes
+    it) stands for that sequence; any other folder is taken as the sequence itself."""
+    if (root / "velodyne").is_dir() or not (root / "sequences").is_dir():
+        return root
+    found = [d for d in sorted((root / "sequences").iterdir()) if (d / "velodyne").is_dir()]
+    if len(found) > 1:
+        raise InputError(f"{root}: {len(found)} sequences in {root / 'sequences'}; name one "
+                         f"(e.g. {found[0]})")
+    return found[0] if found else root
+
+
 def open_sequence(root: str | Path) -> KittiSequence:
     """Open a KITTI-layout sequence folder, or fail naming what is missing."""
     root = Path(root)
     if not root.is_dir():
         raise InputError(f"{root}: sequence folder not found")
+    root = _single_sequence(root)
     velodyne = root / "velodyne"
     scans = sorted(velodyne.glob("*.bin"))
     if not scans:

@@ -20,8 +20,8 @@ from loopclosure.config import Config, write_config
 from loopclosure.io import atomic_write_text
 
 from .api import LoopCloser, LoopCloserOptions
-from .constraints import RegistrationParams
-from .geometry import ate_rmse, invert
+from .constraints import LoopConstraint, RegistrationParams
+from .geometry import ate_rmse, change_frame, invert, pose_error, relative
 from .kitti import open_sequence
 from .odometry import KeyframePolicy, KeyframeSelector, LidarOdometry, kiss_config
 from .outputs import write_loops, write_plot, write_trajectories
@@ -127,6 +127,23 @@ def _to_camera(poses: np.ndarray, T_cam_velo: np.ndarray) -> np.ndarray:
     return np.stack([T_cam_velo @ T @ T_velo_cam for T in poses])
 
 
+def loop_errors(constraints: list[LoopConstraint], gt_camera: np.ndarray, T_cam_velo: np.ndarray) -> list[tuple[float, float]]:
+    """(translation m, rotation deg) error of each metric constraint T_i_j against the ground truth
+    (``gt_camera``: per-keyframe camera poses; constraints are in the LiDAR frame)."""
+    out = []
+    for c in constraints:
+        if c.metric:
+            truth = change_frame(relative(gt_camera[c.i], gt_camera[c.j]), T_cam_velo)
+            out.append(pose_error(c.T_i_j, truth))
+    return out
+
+
+def _error_summary(errors: list[tuple[float, float]]) -> dict:
+    e = np.array(errors, dtype=np.float64).reshape(-1, 2)
+    return {f"{stat}_{unit}": round(float(fn(e[:, col])), 4)
+            for col, unit in ((0, "m"), (1, "deg")) for stat, fn in (("median", np.median), ("max", np.max))}
+
+
 def _timing_summary(timings: list[dict[str, float]]) -> dict:
     if not timings:
         return {}
@@ -166,6 +183,9 @@ def _write(out: Path, seq: SensorSequence, state: _State, values, params: SlamPa
     if gt is not None:
         summary["ate_odometry_m"] = round(ate_rmse(odometry[:, :3, 3], gt[:, :3, 3]), 4)
         summary["ate_optimized_m"] = round(ate_rmse(optimized[:, :3, 3], gt[:, :3, 3]), 4)
+        errors = loop_errors(state.closer.constraints, gt, seq.T_cam_velo)
+        if errors:  # accepted constraints against the ground-truth relative poses
+            summary["loop_error"] = _error_summary(errors)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     atomic_write_text(out / "slam_config.json", json.dumps(asdict(params), indent=2) + "\n")
     write_config(config, out / "config.yaml")
