@@ -1,6 +1,8 @@
-"""Nordland (two seasons): the summer traversal followed by the winter one, as one sequence,
-so that winter frame k revisits summer frame k. ``step`` keeps every step-th frame of each
-season; ``scale`` enlarges tiny images (the 64x32 set) so that local features find keypoints."""
+"""Nordland: the summer traversal followed by the winter one, as one sequence, so that winter
+frame k revisits summer frame k. ``step`` keeps every step-th frame of each season; ``scale``
+enlarges tiny images (the 64x32 set) so that local features find keypoints. One season alone
+(``seasons=summer``) is a session of its own, e.g. the map a later ``seasons=winter`` run
+localises against (``loopclosure run ... --map``)."""
 
 from __future__ import annotations
 
@@ -20,8 +22,8 @@ class Nordland:
                  limit: int | None = None) -> None:
         self.root = Path(path)
         names = [s.strip() for s in str(seasons).split(",") if s.strip()]
-        if len(names) < 2:
-            raise InputError(f"nordland: seasons needs two or more folders, got {seasons!r}")
+        if not names:
+            raise InputError(f"nordland: seasons needs one or more folder names, got {seasons!r}")
         missing = [s for s in names if not (self.root / s).is_dir()]
         if missing:
             raise InputError(f"{self.root}: no season folder(s) {', '.join(missing)}")
