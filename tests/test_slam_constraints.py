@@ -177,3 +177,13 @@ def test_loop_errors_compare_lidar_constraints_with_camera_ground_truth():
     assert loop_errors([LoopConstraint(0, 1, invert(exact.T_i_j), np.eye(6), 50, 1.0)], cam, T_cam_velo)[0][0] > 0.1
     camera_only = LoopConstraint(0, 1, exact.T_i_j, np.eye(6), 50, 1.0, metric=False)
     assert loop_errors([camera_only], cam, T_cam_velo) == []
+
+
+def test_scale_corrected_ate_removes_only_a_uniform_scale():
+    rng = np.random.default_rng(7)
+    traj = np.cumsum(rng.normal(0, 1, (200, 3)), axis=0)
+    shrunk = transform_points(random_pose(rng), 0.96 * traj)  # odometry 4 % short, moved and turned
+    assert ate_rmse(shrunk, traj) > 0.5
+    assert ate_rmse(shrunk, traj, correct_scale=True) < 1e-9
+    noisy = traj + rng.normal(0, 0.1, traj.shape)
+    assert abs(ate_rmse(noisy, traj, correct_scale=True) - ate_rmse(noisy, traj)) < 0.01

@@ -63,5 +63,7 @@ def slam(
     s = result.summary
     line = (f"{s['keyframes']} keyframes, loops {s['loops_accepted']} accepted / {s['loops_rejected']} rejected")
     if "ate_optimized_m" in s:
-        line += f", ATE odometry {s['ate_odometry_m']:.3f} m -> optimised {s['ate_optimized_m']:.3f} m"
+        line += (f", ATE odometry {s['ate_odometry_m']:.3f} m -> optimised {s['ate_optimized_m']:.3f} m "
+                 f"(scale-corrected {s['ate_odometry_scale_corrected_m']:.3f} -> "
+                 f"{s['ate_optimized_scale_corrected_m']:.3f} m)")
     console().print(f"{line} -> {out}")

@@ -69,8 +69,23 @@ def align_rigid(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return make_pose(R, mu_t - R @ mu_s)
 
 
-def ate_rmse(estimate: np.ndarray, reference: np.ndarray) -> float:
-    """Absolute trajectory error: RMSE of positions (N x 3) after the best rigid alignment."""
+def align_similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray]:
+    """(scale s, rigid T) that best map source positions onto target as s * R p + t (Umeyama)."""
+    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
+    S, Tc = source - mu_s, target - mu_t
+    U, D, Vt = np.linalg.svd(Tc.T @ S / len(source))
+    E = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        E[2, 2] = -1.0
+    R = U @ E @ Vt
+    scale = float(np.trace(np.diag(D) @ E) / max(np.mean(np.sum(S**2, axis=1)), 1e-12))
+    return scale, make_pose(R, mu_t - scale * R @ mu_s)
+
+
+def ate_rmse(estimate: np.ndarray, reference: np.ndarray, correct_scale: bool = False) -> float:
+    """Absolute trajectory error: RMSE of positions (N x 3) after the best rigid alignment
+    (``correct_scale``: the best similarity, as evo's ``--correct_scale``, which leaves out a
+    uniform scale error of the estimate)."""
     estimate = np.asarray(estimate, dtype=np.float64)
     reference = np.asarray(reference, dtype=np.float64)
     if estimate.shape != reference.shape or estimate.ndim != 2:
@@ -78,5 +93,9 @@ def ate_rmse(estimate: np.ndarray, reference: np.ndarray) -> float:
     if estimate.shape[1] == 2:  # planar trajectories: align in the plane
         estimate = np.column_stack([estimate, np.zeros(len(estimate))])
         reference = np.column_stack([reference, np.zeros(len(reference))])
-    aligned = transform_points(align_rigid(estimate, reference), estimate)
+    if correct_scale and len(estimate) >= 3:
+        scale, T = align_similarity(estimate, reference)
+        aligned = transform_points(T, scale * estimate)
+    else:
+        aligned = transform_points(align_rigid(estimate, reference), estimate)
     return float(np.sqrt(np.mean(np.sum((aligned - reference) ** 2, axis=1))))

@@ -183,6 +183,9 @@ def _write(out: Path, seq: SensorSequence, state: _State, values, params: SlamPa
     if gt is not None:
         summary["ate_odometry_m"] = round(ate_rmse(odometry[:, :3, 3], gt[:, :3, 3]), 4)
         summary["ate_optimized_m"] = round(ate_rmse(optimized[:, :3, 3], gt[:, :3, 3]), 4)
+        # beside the rigid ATE: with a uniform scale error taken out (loops cannot observe one)
+        summary["ate_odometry_scale_corrected_m"] = round(ate_rmse(odometry[:, :3, 3], gt[:, :3, 3], True), 4)
+        summary["ate_optimized_scale_corrected_m"] = round(ate_rmse(optimized[:, :3, 3], gt[:, :3, 3], True), 4)
         errors = loop_errors(state.closer.constraints, gt, seq.T_cam_velo)
         if errors:  # accepted constraints against the ground-truth relative poses
             summary["loop_error"] = _error_summary(errors)

@@ -29,5 +29,6 @@ def run_demo_extras(out, sequence) -> dict:
             bar.update(task, completed=done, info=f"keyframes {info['keyframes']} loops {info['loops']}")
 
         result = run_sequence(SimSource(sequence), Path(out) / "slam", on_frame=on_frame)
-    keys = ("keyframes", "loops_accepted", "loops_rejected", "ate_odometry_m", "ate_optimized_m")
+    keys = ("keyframes", "loops_accepted", "loops_rejected", "ate_odometry_m", "ate_optimized_m",
+            "ate_odometry_scale_corrected_m", "ate_optimized_scale_corrected_m", "loop_error")
     return {"slam": {k: result.summary[k] for k in keys if k in result.summary} | {"folder": "slam"}}
