@@ -219,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, nargs="+", default=[1000, 2000, 5000, 21815])
     ap.add_argument("--flat-frames", type=int, default=3000, help="frames the flat baseline runs (0: none)")
+    ap.add_argument("--sequence", type=int, default=None,
+                    help="frames of the drive (default: the largest --frames); the hierarchy runs max(--frames)")
+    ap.add_argument("--reuse", action="store_true", help="reuse a mode's per-frame records left in --cache")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--descriptor", default="dipvae-r64")
     ap.add_argument("--index", default=None, help="index plugin (default: the configuration's)")
@@ -232,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     from loopclosure.config import Config
 
     index = args.index or Config().index.name
-    total = max(args.frames)
+    total = args.sequence or max(args.frames)
     path = cache_path(args.cache, total, args.seed)
     if args.worker:
         mode, n, tot, out = args.worker
@@ -247,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     seq = _sequence(total, args.seed)
     gt = seq.ground_truth()
     flat_frames = min(args.flat_frames, total)
-    modes = {"hierarchy": total, **({"flat": flat_frames} if flat_frames else {})}
+    modes = {"hierarchy": min(max(args.frames), total), **({"flat": flat_frames} if flat_frames else {})}
     recs, runs = {}, {}
     for mode, n in modes.items():
         tag = "".join(f"-{o}" for o in args.overrides).replace("/", "_")
@@ -256,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
                "--descriptor", args.descriptor, "--index", index, "--cache", str(args.cache),
                *(f"--set={o}" for o in args.overrides)]
         t0 = time.perf_counter()
-        subprocess.run(cmd, check=True)
+        if not (args.reuse and out.exists()):
+            subprocess.run(cmd, check=True)
         recs[mode] = dict(np.load(out))
         runs[mode] = {"frames": n, "wall_s": round(time.perf_counter() - t0, 1),
                       "peak_rss_mb": round(float(recs[mode]["peak_rss_mb"]), 1),
@@ -312,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
                 speedup[str(n)] = {"measured": False, "note": "flat side extrapolated",
                                    "median_last_1000_frames": round(float((slope * n + intercept) / np.median(h[w])), 1)}
         results["speedup_flat_over_hierarchy"] = speedup
-    sizes = [n for n in (2000, total) if str(n) in results["hierarchy"]]
+    sizes = [n for n in (2000, max(args.frames)) if str(n) in results["hierarchy"]]
     if len(sizes) == 2:
         a, b = (results["hierarchy"][str(n)]["median_ms_last_1000_frames"] for n in sizes)
         results["growth_median_last_1000_frames"] = {f"{sizes[1]}_over_{sizes[0]}": round(b / a, 3)}

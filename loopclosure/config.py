@@ -21,6 +21,9 @@ class DetectorConfig(_Section):
 
     t_nn: float | None = Field(None, gt=0, description="new-location distance threshold; None: the descriptor's default")
     t_llc: float = Field(0.65, ge=0, le=1, description="location proposal threshold on 1 - normalised distance")
+    max_proposals: int | None = Field(
+        None, ge=1, description="search at most this many of the proposed locations, the most similar (plus the "
+        "active one); None: every location above t_llc (HTMap)")
     ratio: float = Field(0.8, gt=0, le=1, description="nearest-neighbour ratio test")
     t_inliers: int = Field(45, ge=8, description="fundamental-matrix inliers needed to accept a loop")
     max_location_images: int = Field(500, ge=1, description="a location holding this many images is full")

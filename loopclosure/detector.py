@@ -151,7 +151,7 @@ class LoopDetector:
             elif self.proposer is not None:
                 proposals = self.proposer(self, frame, g)
             else:
-                proposals = self.map.propose(g, p.t_llc, self.active)
+                proposals = self.map.propose(g, p.t_llc, self.active, p.max_proposals)
         with _timed(timings, "search"):
             scores = self._search(proposals, feats, frame.index)
         with _timed(timings, "filter"):

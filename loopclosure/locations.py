@@ -50,12 +50,19 @@ class LocationMap:
             return np.zeros(0)
         return distance(self.metric, g, self.descriptors)
 
-    def propose(self, g: np.ndarray, t_llc: float, active: int | None) -> list[int]:
-        """Locations with 1 - d_n(g, L) > t_llc, plus the active one (d_n min-max normalised)."""
+    def propose(self, g: np.ndarray, t_llc: float, active: int | None, limit: int | None = None) -> list[int]:
+        """Locations with 1 - d_n(g, L) > t_llc, plus the active one (d_n min-max normalised).
+
+        ``limit`` keeps only that many of the most similar ones (ties: the older location), so
+        the number of locations searched per frame stops growing with the map.
+        """
         if not self.locations:
             return []
         similar = 1.0 - minmax(self.distances(g))
-        proposed = set(np.flatnonzero(similar > t_llc).tolist())
+        above = np.flatnonzero(similar > t_llc)
+        if limit is not None and above.size > limit:
+            above = above[np.argsort(-similar[above], kind="stable")[:limit]]
+        proposed = set(above.tolist())
         if active is not None:
             proposed.add(active)
         return sorted(proposed)

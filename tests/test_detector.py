@@ -95,6 +95,29 @@ def test_full_location_opens_a_new_one():
     assert [len(loc.images) for loc in det.map.locations] == [3, 3, 1]
 
 
+def test_max_proposals_keeps_the_most_similar_locations_and_the_active_one():
+    from loopclosure.locations import LocationMap
+
+    m = LocationMap("euclidean", lambda: plugins.create("index", "obindex-ivf"))
+    for x in [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 10.0]:
+        m.open_location(np.array([x, 0.0]))
+    g = np.array([2.2, 0.0])
+    assert m.propose(g, 0.5, active=6) == [0, 1, 2, 3, 4, 5, 6]  # every location above t_llc, and the active one
+    assert m.propose(g, 0.5, active=6, limit=2) == [2, 3, 6]
+    assert m.propose(g, 0.5, active=None, limit=3) == [1, 2, 3]
+    assert m.propose(g, 0.5, active=None, limit=10) == [0, 1, 2, 3, 4, 5]
+
+
+def test_max_proposals_bounds_the_locations_searched():
+    frames, positions = panorama_sequence()
+    capped = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=2))
+    results = [capped.process(img) for img in frames]
+    assert len(capped.map) > 5
+    assert max(len(r.candidate_locations) for r in results) <= 3  # two most similar, plus the active one
+    loops = {r.index: r.loop.match for r in results if r.loop}
+    assert loops and all(is_true_loop(positions, q, j) for q, j in loops.items())
+
+
 def test_blank_frame_is_skipped_and_leaves_the_state_alone():
     frames, _ = panorama_sequence(n_out=6)
     det = LoopDetector(config())

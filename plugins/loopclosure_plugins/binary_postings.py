@@ -12,7 +12,7 @@ import numpy as np
 
 
 class Growable:
-    """An append-only 1-D array with amortised O(1) growth."""
+    """An append-only 1-D array with amortised O(1) growth (by half its size: less idle capacity than doubling)."""
 
     def __init__(self, dtype=np.int32, fill: int = 0) -> None:
         self.data = np.full(1024, fill, dtype=dtype)
@@ -23,7 +23,7 @@ class Growable:
         n = int(np.size(values)) if count is None else count
         need = self.size + n
         if need > self.data.size:
-            grown = np.full(max(need, 2 * self.data.size), self.fill, dtype=self.data.dtype)
+            grown = np.full(max(need, self.data.size + self.data.size // 2), self.fill, dtype=self.data.dtype)
             grown[: self.size] = self.data[: self.size]
             self.data = grown
         self.data[self.size:need] = values

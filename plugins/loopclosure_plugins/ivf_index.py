@@ -15,14 +15,17 @@ rebuilt by re-adding its images in order gets the same lists bit for bit.
 
 Adding an image reuses what the frame already computed: the descriptors' coarse assignment
 places new words in their nearest list (``add_core``, no second quantisation), and when the
-location was just searched with the same descriptors, the merge step takes the nearest words
-from that search instead of scanning the lists again. The merge step always asks for the
-same number of neighbours as a search does, so a rebuild that never searched finds the same
-nearest words as the run that did.
+location was searched with the same descriptors (and has not changed since), the merge step
+takes the nearest words from that search instead of scanning the lists again. Those search
+results live on the shared quantizer only until it sees the next frame's descriptors, so the
+reuse costs no memory per location. The merge step always asks for the same number of
+neighbours as a search does, so a rebuild that never searched finds the same nearest words
+as the run that did.
 """
 
 from __future__ import annotations
 
+import itertools
 import threading
 
 import numpy as np
@@ -41,6 +44,8 @@ class SharedQuantizer:
     The detector hands the same descriptor array to every location it searches in a frame and
     then to the index it adds the image to; remembering one assignment (checked by content,
     not only identity) makes the quantizer's cost once per frame instead of once per location.
+    ``searches`` holds the word searches made with that array (index token -> (words in the
+    index then, distances, ids)); it is emptied when another array arrives.
     """
 
     def __init__(self, centroids: np.ndarray) -> None:
@@ -52,6 +57,7 @@ class SharedQuantizer:
         self.index.add(centroids)
         self._lock = threading.Lock()
         self._last: tuple[np.ndarray, int, np.ndarray, np.ndarray] | None = None
+        self.searches: dict[int, tuple[int, np.ndarray, np.ndarray]] = {}
 
     def assign(self, descriptors: np.ndarray, nprobe: int) -> tuple[np.ndarray, np.ndarray]:
         """(distances, lists) of each descriptor's ``nprobe`` nearest centroids."""
@@ -62,10 +68,12 @@ class SharedQuantizer:
                 return last[2], last[3]
             dist, lists = self.index.search(descriptors, nprobe)
             self._last = (descriptors.copy(), nprobe, dist, lists)
+            self.searches = {}
             return dist, lists
 
 
 _QUANTIZERS: dict[str, SharedQuantizer] = {}
+_TOKENS = itertools.count()
 _QUANTIZERS_LOCK = threading.Lock()
 
 
@@ -95,7 +103,7 @@ class IVFBinaryIndex:
         self._words = None  # faiss.IndexBinaryIVF, built on the first add
         self._images: list[int] = []
         self._postings = Postings()
-        self._last_search: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._token = next(_TOKENS)  # this index's key in the quantizer's searches
 
     def __len__(self) -> int:
         return len(self._images)
@@ -121,13 +129,12 @@ class IVFBinaryIndex:
     def _nearest(self, descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The two nearest words of each descriptor (one while the index holds a single word)."""
         ntotal = int(self._words.ntotal)
-        last = self._last_search
-        if (last is not None and last[0] == ntotal and last[1].shape == descriptors.shape
-                and np.array_equal(last[1], descriptors)):
-            return last[2], last[3]
-        centroid_dist, lists = self.quantizer.assign(descriptors, self.nprobe)
+        centroid_dist, lists = self.quantizer.assign(descriptors, self.nprobe)  # other descriptors: searches emptied
+        done = self.quantizer.searches.get(self._token)
+        if done is not None and done[0] == ntotal:
+            return done[1], done[2]
         dist, nearest = self._words.search_preassigned(descriptors, 2 if ntotal >= 2 else 1, lists, centroid_dist)
-        self._last_search = (ntotal, descriptors.copy(), dist, nearest)
+        self.quantizer.searches[self._token] = (ntotal, dist, nearest)
         return dist, nearest
 
     def add(self, image: int, descriptors: np.ndarray) -> None:
@@ -156,7 +163,6 @@ class IVFBinaryIndex:
             word_ids[fresh] = ids
             self._postings.new_words(ids.size)
         self._postings.add_image(word_ids)
-        self._last_search = None
 
     def search(self, descriptors: np.ndarray, ratio: float) -> dict[int, float]:
         if self._words is None or self._words.ntotal == 0 or descriptors.shape[0] == 0:
