@@ -191,15 +191,17 @@ def plot(results: dict, recs: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
-    for mode, rec in recs.items():
+    for (mode, rec), colour in zip(recs.items(), ("tab:blue", "tab:orange")):
         wall = rec["wall_ms"]
         x = np.arange(1, wall.size + 1)
         w = 200
+        ax1.plot(x, wall, ",", color=colour, alpha=0.3)
         if wall.size >= w:
-            med = np.array([np.median(wall[i:i + w]) for i in range(0, wall.size - w + 1, w // 4)])
-            ax1.plot(x[w - 1::w // 4][:med.size], med, label=f"{mode}: median of {w} frames")
-        ax1.plot(x, wall, ",", alpha=0.3)
-        ax2.plot(rec["rss_at"], rec["rss_mb"], label=mode)
+            ends = np.arange(w, wall.size + 1, w // 4)
+            for key, style, what in (("wall_ms", "-", "wall"), ("cpu_ms", ":", "CPU")):
+                med = [np.median(rec[key][e - w:e]) for e in ends]
+                ax1.plot(ends, med, style, color=colour, label=f"{mode}: median {what} ms of {w} frames")
+        ax2.plot(rec["rss_at"], rec["rss_mb"], color=colour, label=mode)
     ax1.axhline(30, color="gray", ls="--", lw=0.8, label="30 ms target (median)")
     ax1.set_xlabel("map size (images)")
     ax1.set_ylabel("per-frame time (ms, wall)")
@@ -230,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "loopclosure-scale-cache")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scale.json")
     ap.add_argument("--render-only", action="store_true")
+    ap.add_argument("--plot-only", action="store_true", help="redraw the PNG from --out and the cached records")
     ap.add_argument("--worker", nargs=4, metavar=("MODE", "FRAMES", "TOTAL", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     from loopclosure.config import Config
@@ -252,8 +255,13 @@ def main(argv: list[str] | None = None) -> int:
     flat_frames = min(args.flat_frames, total)
     modes = {"hierarchy": min(max(args.frames), total), **({"flat": flat_frames} if flat_frames else {})}
     recs, runs = {}, {}
+    tag = "".join(f"-{o}" for o in args.overrides).replace("/", "_")
+    if args.plot_only:
+        recs = {mode: dict(np.load(args.cache / f"{mode}-{args.descriptor}-{index}{tag}-{n}-of-{total}.npz"))
+                for mode, n in modes.items()}
+        plot(json.loads(args.out.read_text()), recs, args.out.with_suffix(".png"))
+        return 0
     for mode, n in modes.items():
-        tag = "".join(f"-{o}" for o in args.overrides).replace("/", "_")
         out = args.cache / f"{mode}-{args.descriptor}-{index}{tag}-{n}-of-{total}.npz"
         cmd = [sys.executable, __file__, "--worker", mode, str(n), str(total), str(out), "--seed", str(args.seed),
                "--descriptor", args.descriptor, "--index", index, "--cache", str(args.cache),
