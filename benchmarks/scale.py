@@ -1,9 +1,14 @@
 """How the full online pipeline scales with the map: the hierarchy against the flat baseline.
 
-    nice -n 5 .venv/bin/python benchmarks/scale.py --frames 1000 2000 5000 21815 --flat-frames 3000 \\
-        --out benchmarks/results/scale.json
+    nice -n 5 .venv/bin/python benchmarks/scale.py --frames 1000 2000 5000 21815 --flat-frames 6000 \\
+        --set detector.max_proposals=10 --out benchmarks/results/scale.json
+    nice -n 5 .venv/bin/python benchmarks/scale.py --frames 1000 2000 5000 --sequence 21815 --flat-frames 0 \\
+        --out benchmarks/results/scale_htmap_proposals.json
 
-One synthetic drive of ``max(--frames)`` frames (640 x 480, seed ``--seed``, 10 Hz) is rendered
+(the first: at most ten proposed locations searched per frame; the second: HTMap's proposals,
+every location above t_llc, over the first 5,000 frames of the same drive).
+
+One synthetic drive of ``--sequence`` frames (default: the largest ``--frames``; 640 x 480, seed ``--seed``, 10 Hz) is rendered
 once into a raw frame cache (``--cache``, outside the repository; reused by later runs), then
 ``LoopDetector.process`` runs on it in a child process per mode, so each mode's peak RSS is its
 own: the hierarchy (the default configuration with ``--descriptor``, ORB with 1000 keypoints) over
@@ -18,7 +23,10 @@ cost at that map size), and recall / precision against the drive's pose ground t
 within 10 m and 45 degrees, a 10-image margin). Flat sizes beyond ``--flat-frames`` were not
 measured; the JSON gives a linear extrapolation for them, labelled as such.
 
-``--descriptor phog`` runs the same benchmark with PHOG; ``--index`` picks the index plugin.
+``--descriptor phog`` runs the same benchmark with PHOG; ``--index`` picks the index plugin and
+``--set`` overrides any configuration key for both modes. ``--reuse`` summarises the per-frame
+records a mode left in the cache instead of running it again (``runs`` in the JSON says which),
+``--plot-only`` redraws the PNG.
 The load average before and after is recorded, and per-frame CPU time (``time.process_time``,
 all threads) beside wall time: on a shared machine other work slows the wall clock.
 """
@@ -113,6 +121,7 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
                loop=np.full(frames, -1, np.int64))
     rss_at, rss_mb = [], []
     base_rss = _rss_mb()
+    load_start = os.getloadavg()
     t_start, c_start = time.perf_counter(), time.process_time()
     with open(path, "rb") as fh:
         for i in range(frames):
@@ -140,7 +149,8 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
                       f"{len(det.map)} locations, RSS {_rss_mb():.0f} MB", file=sys.stderr, flush=True)
     np.savez(out, rss_at=np.array(rss_at), rss_mb=np.array(rss_mb), base_rss_mb=base_rss,
              peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-             total_wall_s=time.perf_counter() - t_start, total_cpu_s=time.process_time() - c_start, **rec)
+             total_wall_s=time.perf_counter() - t_start, total_cpu_s=time.process_time() - c_start,
+             load_average=np.array([load_start, os.getloadavg()]), **rec)
 
 
 def _stats(v: np.ndarray) -> dict:
@@ -266,12 +276,16 @@ def main(argv: list[str] | None = None) -> int:
         cmd = [sys.executable, __file__, "--worker", mode, str(n), str(total), str(out), "--seed", str(args.seed),
                "--descriptor", args.descriptor, "--index", index, "--cache", str(args.cache),
                *(f"--set={o}" for o in args.overrides)]
-        t0 = time.perf_counter()
-        if not (args.reuse and out.exists()):
+        reused = args.reuse and out.exists()
+        if not reused:
             subprocess.run(cmd, check=True)
         recs[mode] = dict(np.load(out))
-        runs[mode] = {"frames": n, "wall_s": round(time.perf_counter() - t0, 1),
+        runs[mode] = {"frames": n, "wall_s": round(float(recs[mode]["total_wall_s"]), 1),
+                      "cpu_s": round(float(recs[mode]["total_cpu_s"]), 1),
+                      "records": "reused from an earlier invocation of this command" if reused else "this invocation",
                       "peak_rss_mb": round(float(recs[mode]["peak_rss_mb"]), 1),
+                      **({"load_average_start_end": np.round(recs[mode]["load_average"], 2).tolist()}
+                         if "load_average" in recs[mode] else {}),
                       "rss_before_detector_mb": round(float(recs[mode]["base_rss_mb"]), 1)}
     load_after = os.getloadavg()
 
@@ -286,7 +300,8 @@ def main(argv: list[str] | None = None) -> int:
                   "of all threads; 'median_ms_last_1000_frames' is the cost at that map size",
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.machine(),
                     "python": platform.python_version(), "load_average_before": [round(x, 2) for x in load_before],
-                    "load_average_after": [round(x, 2) for x in load_after]},
+                    "load_average_after": [round(x, 2) for x in load_after],
+                    "load_average_note": "of this invocation; each mode's own measurement is runs.MODE.load_average_start_end"},
         "runs": runs,
         "hierarchy": {}, "flat": {},
     }
@@ -299,35 +314,48 @@ def main(argv: list[str] | None = None) -> int:
     if "flat" in recs:
         flat = recs["flat"]["wall_ms"]
         n_flat = flat.size
-        # per-frame cost of the flat search grows with the map: fit the last half, extrapolate linearly
-        x = np.arange(n_flat // 2, n_flat)
-        slope, intercept = np.polyfit(x, flat[n_flat // 2:], 1)
+        # the flat search grows linearly with the map: fit medians of 100-frame bins of the second half
+        # (medians: other work on the machine makes single frames noisy), extrapolate linearly
+        bins = np.arange(n_flat // 2, n_flat - 99, 100)
+        slope, intercept = np.polyfit(bins + 50, [np.median(flat[b:b + 100]) for b in bins], 1)
+        flat_cpu = recs["flat"]["cpu_ms"]
+        cpu_slope, cpu_intercept = np.polyfit(bins + 50, [np.median(flat_cpu[b:b + 100]) for b in bins], 1)
         extra = {}
         for n in sorted(set(args.frames)):
             if n > n_flat:
                 extra[str(n)] = {"frames": n, "measured": False,
                                  "extrapolated_per_frame_ms_at_size": round(float(slope * n + intercept), 1),
+                                 "extrapolated_per_frame_cpu_ms_at_size": round(float(cpu_slope * n + cpu_intercept), 1),
                                  "extrapolated_median_ms_over_sequence": round(float(slope * n / 2 + intercept), 1)}
         results["flat_extrapolated"] = {
-            "method": f"linear fit of per-frame wall ms against map size over frames {n_flat // 2}-{n_flat}; "
-                      "NOT measured", "slope_ms_per_image": round(float(slope), 4), **extra}
+            "method": f"linear fit of 100-frame median wall ms against map size over frames {n_flat // 2}-{n_flat}; "
+                      "NOT measured", "slope_ms_per_image": round(float(slope), 4),
+            "slope_cpu_ms_per_image": round(float(cpu_slope), 4), **extra}
         speedup = {}
         h = recs["hierarchy"]["wall_ms"]
         for n in sorted(set(args.frames)):
             if n <= n_flat:
                 w = slice(max(0, n - WINDOW), n)
+                fc, hc = recs["flat"]["cpu_ms"], recs["hierarchy"]["cpu_ms"]
                 speedup[str(n)] = {"measured": True,
                                    "median_over_sequence": round(float(np.median(flat[:n]) / np.median(h[:n])), 2),
-                                   "median_last_1000_frames": round(float(np.median(flat[w]) / np.median(h[w])), 2)}
+                                   "median_last_1000_frames": round(float(np.median(flat[w]) / np.median(h[w])), 2),
+                                   "median_cpu_last_1000_frames": round(float(np.median(fc[w]) / np.median(hc[w])), 2)}
             elif n <= h.size:
                 w = slice(max(0, n - WINDOW), n)
+                hc = recs["hierarchy"]["cpu_ms"]
                 speedup[str(n)] = {"measured": False, "note": "flat side extrapolated",
-                                   "median_last_1000_frames": round(float((slope * n + intercept) / np.median(h[w])), 1)}
+                                   "median_last_1000_frames": round(float((slope * n + intercept) / np.median(h[w])), 1),
+                                   "median_cpu_last_1000_frames":
+                                       round(float((cpu_slope * n + cpu_intercept) / np.median(hc[w])), 1)}
         results["speedup_flat_over_hierarchy"] = speedup
     sizes = [n for n in (2000, max(args.frames)) if str(n) in results["hierarchy"]]
     if len(sizes) == 2:
-        a, b = (results["hierarchy"][str(n)]["median_ms_last_1000_frames"] for n in sizes)
-        results["growth_median_last_1000_frames"] = {f"{sizes[1]}_over_{sizes[0]}": round(b / a, 3)}
+        key = f"{sizes[1]}_over_{sizes[0]}"
+        results["growth_median_last_1000_frames"] = {}
+        for what in ("ms", "cpu_ms"):
+            a, b = (results["hierarchy"][str(n)][f"median_{what}_last_1000_frames"] for n in sizes)
+            results["growth_median_last_1000_frames"][f"{key}_{'wall' if what == 'ms' else 'cpu'}"] = round(b / a, 3)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     plot(results, recs, args.out.with_suffix(".png"))
