@@ -19,8 +19,8 @@ same features and verification) over the first ``--flat-frames``. Reading a fram
 The detector is online, so its first N frames of the long drive are what it reports for an
 N-frame drive; the figures for each size in ``--frames`` are the first N frames of the run:
 per-stage median / p95 / max over those frames, the median over the last 1,000 of them (the
-cost at that map size), and recall / precision against the drive's pose ground truth (loops
-within 10 m and 45 degrees, a 10-image margin). Flat sizes beyond ``--flat-frames`` were not
+cost at that map size), and recall / precision against the drive's ground truth (``SimSequence.ground_truth``,
+its default criterion; a 10-image margin). Flat sizes beyond ``--flat-frames`` were not
 measured; the JSON gives a linear extrapolation for them, labelled as such.
 
 ``--descriptor phog`` runs the same benchmark with PHOG; ``--index`` picks the index plugin and
@@ -292,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
     results: dict = {
         "command": "python benchmarks/scale.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "sequence": {"source": "loopclosure.sim", "seed": args.seed, "frames": total, "size": f"{WIDTH}x{HEIGHT}",
-                     "fps": seq.fps, "ground_truth": "within 10 m and 45 degrees, 20 s excluded",
+                     "fps": seq.fps, "ground_truth": gt.source,
                      "ground_truth_queries": int(gt.queries_with_loops()), "margin": MARGIN},
         "descriptor": args.descriptor, "features": "orb (1000 keypoints)", "index": index,
         "config": json.loads(make_config(args.descriptor, index, False, args.overrides).model_dump_json()),
