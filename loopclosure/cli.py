@@ -38,6 +38,22 @@ def console():
     return Console(stderr=True)
 
 
+def check_plugins(config) -> None:
+    """Every plugin the configuration names exists: reported before any work or progress bar."""
+    from . import plugins
+
+    for kind in ("descriptor", "features", "index", "matcher"):
+        plugins.get_spec(kind, getattr(config, kind).name)
+
+
+def check_images(*folders: Path) -> None:
+    """Each folder exists and holds images: a one-line error naming the first that does not."""
+    from .io import list_images
+
+    for folder in folders:
+        list_images(folder)
+
+
 def build_config(config_file: Optional[Path], descriptor: Optional[str], features: Optional[str],
                  overrides: Optional[List[str]]):
     """The run configuration: file, then --descriptor/--features, then --set key=value."""
@@ -74,6 +90,7 @@ def run(
     from .runner import MAP_FILE, run as run_sequence, write_run
 
     cfg = build_config(config, descriptor, features, (set_ or []) + (["flat=true"] if flat else []))
+    check_plugins(cfg)
     frames = open_source(source)
     if fps is not None:
         frames.fps = fps

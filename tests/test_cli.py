@@ -67,6 +67,23 @@ def test_bad_configuration_is_one_line_and_exit_1(image_folder, tmp_path, args, 
     assert not (tmp_path / "run" / "loops.txt").exists()
 
 
+@pytest.mark.parametrize("args, message", [
+    (["run", "{images}", "--descriptor", "nope", "--out", "{out}"], "unknown descriptor plugin 'nope'"),
+    (["sweep", "{absent}", "--gt", "{absent}", "-d", "phog", "--out", "{out}"], "no such folder"),
+    (["sweep", "{images}", "--gt", "{absent}.bmp", "-d", "phog", "--out", "{out}"], "ground truth"),
+    (["describe", "{absent}", "-d", "phog", "--out", "{out}/d.npz"], "no such folder"),
+    (["train", "dipvae", "--images", "{absent}", "--out", "{out}/w.pt"], "no such folder"),
+    (["train", "netvlad", "--images", "{absent}", "--out", "{out}/w.npz"], "no such folder"),
+])
+def test_bad_input_is_reported_before_any_work(image_folder, tmp_path, args, message):
+    """One line, exit 1, no progress bar drawn and no output folder made."""
+    names = {"images": image_folder, "absent": tmp_path / "absent", "out": tmp_path / "out"}
+    proc = cli(*[a.format(**names) for a in args])
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()] and message in proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
 def test_missing_and_empty_folders(tmp_path):
     proc = cli("run", tmp_path / "absent", "--out", tmp_path / "run")
     assert proc.returncode == 1 and "no such folder" in proc.stderr and "Traceback" not in proc.stderr

@@ -34,6 +34,9 @@ def describe_command(
         from .session import require_ray
 
         require_ray()
+    from ..datasets import open_source
+
+    open_source(source)  # a bad source is reported before the progress bar
     with progress_bar(f"describe {descriptor}") as bar:
         task = bar.add_task("images", total=None, info="on Ray" if ray else "")
         result = describe_source(source, descriptor, batch, ray, shard, cpus_per_task,

@@ -70,6 +70,10 @@ def sweep_command(
 
         require_ray()  # a missing extra is reported before any work
     base = json.loads(build_config(config, None, None, set_).model_dump_json())
+    from ..datasets import open_source
+    from .groundtruth import load_ground_truth
+
+    open_source(source), load_ground_truth(gt)  # a bad source or ground truth is one line, before any run
     params = dict(parse_param(p) for p in (param or []))
     lo, _, hi = locations.partition(":")
     try:

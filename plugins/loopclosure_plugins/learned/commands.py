@@ -29,12 +29,13 @@ def train_dipvae(
     device: Optional[str] = typer.Option(None, help="torch device [default: cuda when present, else cpu]"),
 ) -> None:
     """Train a DIP-VAE encoder (seeded, resumable) and calibrate its default new-location threshold."""
-    from loopclosure.cli import console, progress_bar
+    from loopclosure.cli import check_images, console, progress_bar
     from loopclosure.errors import ConfigError
     from loopclosure_plugins.learned.dipvae_train import TrainConfig, load_training_set, train
 
     if size < 32 or size & (size - 1):
         raise ConfigError(f"--size must be a power of two >= 32, got {size}")
+    check_images(*images)
     config = TrainConfig(images=[str(p) for p in images], size=size, latent=latent, epochs=epochs,
                          batch_size=batch_size, lr=lr, lambda_od=lambda_od, lambda_d=lambda_d, beta=beta,
                          seed=seed, max_images_per_folder=max_per_folder, device=device)
@@ -66,9 +67,10 @@ def train_netvlad(
     device: Optional[str] = typer.Option(None),
 ) -> None:
     """Fit NetVLAD cluster centres (k-means), PCA-whitening and the default thresholds on EfficientNet-Lite0 features."""
-    from loopclosure.cli import console, progress_bar
+    from loopclosure.cli import check_images, console, progress_bar
     from loopclosure_plugins.learned.netvlad_fit import FitConfig, fit
 
+    check_images(*images)
     config = FitConfig(images=[str(p) for p in images], clusters=clusters, pca_dim=pca_dim,
                        max_images_per_folder=max_per_folder, features_per_image=features_per_image, seed=seed,
                        device=device)
