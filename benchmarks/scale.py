@@ -46,9 +46,11 @@ from pathlib import Path
 
 import numpy as np
 
+from loopclosure.detector import STAGES
+from loopclosure.runner import summary_stats
+
 ROOT = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 640, 480
-STAGES = ("descriptor", "features", "proposals", "search", "filter", "verification", "update")
 MARGIN = 10
 WINDOW = 1000  # frames before a map size over which "the cost at that size" is taken
 
@@ -153,13 +155,6 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
              load_average=np.array([load_start, os.getloadavg()]), **rec)
 
 
-def _stats(v: np.ndarray) -> dict:
-    if v.size == 0:
-        return {}
-    return {"median": round(float(np.median(v)), 3), "p95": round(float(np.percentile(v, 95)), 3),
-            "max": round(float(np.max(v)), 3), "mean": round(float(np.mean(v)), 3)}
-
-
 def _accuracy(rec, gt, n: int) -> dict:
     from loopclosure.evaluation.metrics import evaluate_loops, pr_curve
 
@@ -178,16 +173,16 @@ def summarise(rec, n: int, gt) -> dict:
     return {
         "frames": n,
         "measured": True,
-        "per_frame_ms": _stats(wall),
-        "per_frame_cpu_ms": _stats(rec["cpu_ms"][:n]),
+        "per_frame_ms": summary_stats(wall),
+        "per_frame_cpu_ms": summary_stats(rec["cpu_ms"][:n]),
         "median_ms_last_1000_frames": round(float(np.median(rec["wall_ms"][window])), 3),
         "median_cpu_ms_last_1000_frames": round(float(np.median(rec["cpu_ms"][window])), 3),
-        "stages_ms": {k: _stats(rec[k][:n]) for k in STAGES},
+        "stages_ms": {k: summary_stats(rec[k][:n]) for k in STAGES},
         "stages_median_ms_last_1000_frames": {k: round(float(np.median(rec[k][window])), 3) for k in STAGES},
         "total_s": round(float(wall.sum()) / 1000.0, 2),
         "total_cpu_s": round(float(rec["cpu_ms"][:n].sum()) / 1000.0, 2),
-        "images_searched_per_frame": _stats(rec["images_searched"][:n].astype(float)),
-        "locations_searched_per_frame": _stats(rec["locations_searched"][:n].astype(float)),
+        "images_searched_per_frame": summary_stats(rec["images_searched"][:n].astype(float)),
+        "locations_searched_per_frame": summary_stats(rec["locations_searched"][:n].astype(float)),
         "locations": int(rec["locations"][n - 1]),
         "rss_mb_at_size": float(np.interp(n, rec["rss_at"], rec["rss_mb"])),
         **_accuracy(rec, gt, n),

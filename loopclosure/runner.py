@@ -44,8 +44,8 @@ class RunResult:
             "locations": self.locations,
             "loops": sum(1 for r in self.frames if r.loop),
             "runtime_s": round(self.runtime_s, 4),
-            "per_frame_ms": _stats(per_frame),
-            "stage_ms": {stage: _stats([r.timings_ms.get(stage, 0.0) for r in own]) for stage in STAGES},
+            "per_frame_ms": summary_stats(per_frame),
+            "stage_ms": {stage: summary_stats([r.timings_ms.get(stage, 0.0) for r in own]) for stage in STAGES},
             "locations_searched_per_frame": float(np.mean([len(r.candidate_locations) for r in own] or [0])),
             "recent_window": self.recent_window,
             "t_nn": self.t_nn,
@@ -58,7 +58,8 @@ class RunResult:
         return summary
 
 
-def _stats(values: Sequence[float]) -> dict[str, float]:
+def summary_stats(values: Sequence[float]) -> dict[str, float]:
+    """Median, p95, max and mean of per-frame values (zeros for none), rounded for summaries."""
     a = np.asarray(values, dtype=np.float64)
     if a.size == 0:
         a = np.zeros(1)

@@ -25,10 +25,10 @@ from conftest import textured_image  # noqa: E402
 from loopclosure import plugins  # noqa: E402
 from loopclosure.datasets import open_source  # noqa: E402
 from loopclosure.distributed.describe import describe_source, write_descriptors  # noqa: E402
-from loopclosure.distributed.ray_backend import FAILURES_FILE, run_points_on_ray  # noqa: E402
+from loopclosure.distributed.ray_backend import run_points_on_ray  # noqa: E402
 from loopclosure.evaluation.grid import GridPoint, expand_grid  # noqa: E402
 from loopclosure.evaluation.groundtruth import GroundTruth, write_loops_txt  # noqa: E402
-from loopclosure.evaluation.sweep import run_points, write_results  # noqa: E402
+from loopclosure.evaluation.sweep import FAILURES_FILE, run_points, write_results  # noqa: E402
 
 PLACES = 8
 T_NN = [0.02, 0.05]  # one location per image, and one for the whole loop (PHOG distances are ~0.05 here)

@@ -150,8 +150,13 @@ def point_to_plane_hessian(source_points: np.ndarray, source_normals: np.ndarray
     constrains motion along its normal, so a street of parallel facades leaves the along-track
     direction (nearly) unconstrained, which the point-to-point Hessian would hide.
     """
-    J = np.hstack([np.cross(source_points, source_normals), source_normals])
+    J = plane_jacobian(source_points, source_normals)
     return J.T @ J
+
+
+def plane_jacobian(source_points: np.ndarray, source_normals: np.ndarray) -> np.ndarray:
+    """Rows dr/dxi = [(p x n)^T, n^T] of the point-to-plane residuals (normals in the source frame)."""
+    return np.hstack([np.cross(source_points, source_normals), source_normals])
 
 
 def fit_information(source_points: np.ndarray, target_normals: np.ndarray, T: np.ndarray,
@@ -168,8 +173,7 @@ def fit_information(source_points: np.ndarray, target_normals: np.ndarray, T: np
     w = np.ones(len(source_points)) if weights is None else np.asarray(weights, np.float64)
     residual = np.einsum("ij,ij->i", transform_points(T, source_points) - matched, target_normals)
     sigma = max(float(np.sqrt(np.sum(w * residual**2) / max(np.sum(w), 1e-12))), 1e-3)
-    source_normals = target_normals @ T[:3, :3]  # rows: R^T n
-    J = np.hstack([np.cross(source_points, source_normals), source_normals])
+    J = plane_jacobian(source_points, target_normals @ T[:3, :3])  # normals in the source frame: R^T n
     H = (J * w[:, None]).T @ J / sigma**2
     cov_fit = np.linalg.inv(H + 1e-9 * np.eye(6))
     floor = np.diag([np.radians(params.sigma_floor_rotation_deg) ** 2] * 3
@@ -206,8 +210,11 @@ class PlaneTarget:
         mask[mask] &= self.planar[idx[mask]]
         return mask, idx[mask]
 
-    def weights(self, source: np.ndarray, T: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        residual = np.einsum("ij,ij->i", transform_points(T, source) - self.cloud[idx], self.normals[idx])
+    def residuals(self, source: np.ndarray, T: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Point-to-plane distances of the source points under T to their matched target planes."""
+        return np.einsum("ij,ij->i", transform_points(T, source) - self.cloud[idx], self.normals[idx])
+
+    def weights(self, residual: np.ndarray) -> np.ndarray:
         return 1.0 / (1.0 + (residual / self.params.plane_kernel_m) ** 2)  # Cauchy
 
     def refine(self, source: np.ndarray, T: np.ndarray, stages_m: tuple[float, ...]) -> np.ndarray:
@@ -221,11 +228,10 @@ class PlaneTarget:
                 mask, idx = self.matches(source, T, max_distance)
                 if mask.sum() < 6:
                     return T
-                src, n, q = source[mask], self.normals[idx], self.cloud[idx]
-                residual = np.einsum("ij,ij->i", transform_points(T, src) - q, n)
-                w = 1.0 / (1.0 + (residual / p.plane_kernel_m) ** 2)
-                ns = n @ T[:3, :3]  # normals in the source frame
-                J = np.hstack([np.cross(src, ns), ns])
+                src = source[mask]
+                residual = self.residuals(src, T, idx)
+                w = self.weights(residual)
+                J = plane_jacobian(src, self.normals[idx] @ T[:3, :3])  # normals in the source frame
                 H = (J * w[:, None]).T @ J
                 g = (J * w[:, None]).T @ residual
                 # a little damping keeps an unobservable direction (a corridor's axis) still
@@ -270,7 +276,7 @@ class ScanRegistration:
         mask, idx = planes.matches(src, T, p.plane_stages_m[-1])
         if mask.sum() >= 6:
             info = fit_information(src[mask], planes.normals[idx], T, planes.cloud[idx], p,
-                                   planes.weights(src[mask], T, idx))
+                                   planes.weights(planes.residuals(src[mask], T, idx)))
         return RegistrationResult(T, n / max(len(src), 1), n, rmse, shift, info)
 
     def plane_target(self, target: np.ndarray) -> PlaneTarget:

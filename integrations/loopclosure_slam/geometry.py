@@ -70,15 +70,14 @@ def align_rigid(source: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def align_similarity(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray]:
-    """(scale s, rigid T) that best map source positions onto target as s * R p + t (Umeyama)."""
+    """(scale s, rigid T) that best map source positions onto target as s * R p + t (Umeyama).
+
+    The best rotation does not depend on the scale, so it is ``align_rigid``'s; the scale is
+    then the least-squares ratio of the centred, rotated source to the centred target."""
+    R = align_rigid(source, target)[:3, :3]
     mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
-    S, Tc = source - mu_s, target - mu_t
-    U, D, Vt = np.linalg.svd(Tc.T @ S / len(source))
-    E = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        E[2, 2] = -1.0
-    R = U @ E @ Vt
-    scale = float(np.trace(np.diag(D) @ E) / max(np.mean(np.sum(S**2, axis=1)), 1e-12))
+    S = (source - mu_s) @ R.T
+    scale = float(np.sum((target - mu_t) * S) / max(float(np.sum(S**2)), 1e-12))
     return scale, make_pose(R, mu_t - scale * R @ mu_s)
 
 

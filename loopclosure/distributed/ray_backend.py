@@ -13,11 +13,9 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from ..evaluation.grid import GridPoint
-from ..evaluation.sweep import FAILURES_FILE, GridPointFailure, SweepOutcome, run_grid_point, write_failures
+from ..evaluation.sweep import GridPointFailure, SweepOutcome, run_grid_point, write_failures
 from .paths import absolute_spec
 from .session import describe_error, ray_session
-
-__all__ = ["FAILURES_FILE", "GridPointFailure", "SweepOutcome", "run_points_on_ray"]
 
 
 def grid_point_task(args: tuple, threads: int = 1) -> dict:

@@ -126,10 +126,11 @@ class IVFBinaryIndex:
                 "trained for these features (python -m loopclosure_plugins.binary_centroids)")
         return descriptors
 
-    def _nearest(self, descriptors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The two nearest words of each descriptor (one while the index holds a single word)."""
+    def _nearest(self, descriptors: np.ndarray, centroid_dist: np.ndarray, lists: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """The two nearest words of each descriptor (one while the index holds a single word),
+        from the descriptors' coarse assignment (``SharedQuantizer.assign``)."""
         ntotal = int(self._words.ntotal)
-        centroid_dist, lists = self.quantizer.assign(descriptors, self.nprobe)  # other descriptors: searches emptied
         done = self.quantizer.searches.get(self._token)
         if done is not None and done[0] == ntotal:
             return done[1], done[2]
@@ -147,9 +148,10 @@ class IVFBinaryIndex:
             self._words.own_fields = False  # the quantizer is shared; self.quantizer keeps it alive
             self._words.nprobe = self.nprobe
         self._images.append(image)
+        centroid_dist, lists = self.quantizer.assign(descriptors, self.nprobe)  # other descriptors: searches emptied
         word_ids = np.full(descriptors.shape[0], -1, dtype=np.int64)
         if self._words.ntotal and descriptors.shape[0]:
-            dist, nearest = self._nearest(descriptors)
+            dist, nearest = self._nearest(descriptors, centroid_dist, lists)
             close = (nearest[:, 0] >= 0) & (dist[:, 0] <= self.merge_distance)
             word_ids[close] = nearest[close, 0]
         fresh = word_ids < 0
@@ -158,8 +160,8 @@ class IVFBinaryIndex:
             ids = np.arange(start, start + int(fresh.sum()), dtype=np.int64)
             codes = np.ascontiguousarray(descriptors[fresh])
             # each new word goes to its nearest centroid's list, from the assignment already made
-            lists = np.ascontiguousarray(self.quantizer.assign(descriptors, self.nprobe)[1][fresh, 0])
-            self._words.add_core(ids.size, faiss.swig_ptr(codes), faiss.swig_ptr(ids), faiss.swig_ptr(lists))
+            nearest_list = np.ascontiguousarray(lists[fresh, 0])
+            self._words.add_core(ids.size, faiss.swig_ptr(codes), faiss.swig_ptr(ids), faiss.swig_ptr(nearest_list))
             word_ids[fresh] = ids
             self._postings.new_words(ids.size)
         self._postings.add_image(word_ids)
@@ -168,7 +170,7 @@ class IVFBinaryIndex:
         if self._words is None or self._words.ntotal == 0 or descriptors.shape[0] == 0:
             return {}
         descriptors = self._checked(descriptors)
-        dist, nearest = self._nearest(descriptors)
+        dist, nearest = self._nearest(descriptors, *self.quantizer.assign(descriptors, self.nprobe))
         return scores_by_image(self._postings, self._images, dist, nearest, self.max_distance, ratio)
 
 
