@@ -100,21 +100,21 @@ def _rss_mb() -> float:
     return float("nan")
 
 
-def make_config(descriptor: str, index: str, flat: bool, overrides: list[str]):
+def make_config(descriptor: str, index: str, flat: bool, overrides: list[str], config: str | None = None):
     from loopclosure.config import load_config
 
-    return load_config(overrides=[f"descriptor.name={descriptor}", f"index.name={index}", f"flat={flat}",
+    return load_config(config, overrides=[f"descriptor.name={descriptor}", f"index.name={index}", f"flat={flat}",
                                   *overrides])
 
 
 def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descriptor: str, index: str,
-             out: Path, overrides: list[str]) -> None:
+             out: Path, overrides: list[str], config_file: str | None = None) -> None:
     """(Child process) run the detector over the cached frames; write per-frame records as .npz."""
     from loopclosure.detector import LoopDetector
     from loopclosure.types import Frame
 
     seq_fps = 10.0
-    config = make_config(descriptor, index, flat, overrides)
+    config = make_config(descriptor, index, flat, overrides, config_file)
     det = LoopDetector(config, fps=seq_fps)
     rec = {k: np.zeros(frames) for k in STAGES}
     rec.update(wall_ms=np.zeros(frames), cpu_ms=np.zeros(frames), images_searched=np.zeros(frames, np.int64),
@@ -234,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--index", default=None, help="index plugin (default: the configuration's)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="configuration override for both modes, e.g. index.options.nprobe=8")
+    ap.add_argument("--config", default=None, help="configuration file or shipped preset for both modes")
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "loopclosure-scale-cache")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scale.json")
     ap.add_argument("--render-only", action="store_true")
@@ -248,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         mode, n, tot, out = args.worker
         run_mode(cache_path(args.cache, int(tot), args.seed), int(n), int(tot), args.seed, mode == "flat",
-                 args.descriptor, index, Path(out), args.overrides)
+                 args.descriptor, index, Path(out), args.overrides, args.config)
         return 0
 
     load_before = os.getloadavg()
@@ -260,7 +261,8 @@ def main(argv: list[str] | None = None) -> int:
     flat_frames = min(args.flat_frames, total)
     modes = {"hierarchy": min(max(args.frames), total), **({"flat": flat_frames} if flat_frames else {})}
     recs, runs = {}, {}
-    tag = "".join(f"-{o}" for o in args.overrides).replace("/", "_")
+    tag = (f"-{Path(args.config).stem}" if args.config else "") + "".join(f"-{o}" for o in args.overrides)
+    tag = tag.replace("/", "_")
     if args.plot_only:
         recs = {mode: dict(np.load(args.cache / f"{mode}-{args.descriptor}-{index}{tag}-{n}-of-{total}.npz"))
                 for mode, n in modes.items()}
@@ -270,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
         out = args.cache / f"{mode}-{args.descriptor}-{index}{tag}-{n}-of-{total}.npz"
         cmd = [sys.executable, __file__, "--worker", mode, str(n), str(total), str(out), "--seed", str(args.seed),
                "--descriptor", args.descriptor, "--index", index, "--cache", str(args.cache),
-               *(f"--set={o}" for o in args.overrides)]
+               *(f"--set={o}" for o in args.overrides), *(["--config", args.config] if args.config else [])]
         reused = args.reuse and out.exists()
         if not reused:
             subprocess.run(cmd, check=True)
@@ -290,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
                      "fps": seq.fps, "ground_truth": gt.source,
                      "ground_truth_queries": int(gt.queries_with_loops()), "margin": MARGIN},
         "descriptor": args.descriptor, "features": "orb (1000 keypoints)", "index": index,
-        "config": json.loads(make_config(args.descriptor, index, False, args.overrides).model_dump_json()),
+        "config": json.loads(make_config(args.descriptor, index, False, args.overrides, args.config).model_dump_json()),
         "timing": "LoopDetector.process per frame (reading the cached frame excluded); wall ms, and CPU ms "
                   "of all threads; 'median_ms_last_1000_frames' is the cost at that map size",
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.machine(),

@@ -73,7 +73,7 @@ def run(
     out: Path = typer.Option(..., "--out", "-o", help="run folder to write"),
     descriptor: Optional[str] = typer.Option(None, help="global descriptor plugin [default: phog]"),
     features: Optional[str] = typer.Option(None, help="local features plugin [default: orb]"),
-    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML/JSON configuration file"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML/JSON configuration file, or a shipped preset: large-scale"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="override a key, e.g. --set t_nn=0.3"),
     flat: bool = typer.Option(False, "--flat", help="search every past image, without locations (a baseline)"),
     fps: Optional[float] = typer.Option(None, min=0.001, help="frame rate of a folder source [default: from a "

@@ -35,6 +35,9 @@ class DetectorConfig(_Section):
     location_update: Literal["pairwise", "members"] = Field(
         "pairwise", description="pairwise: L = (L + g) / 2 (the study); members: mean of all member images"
     )
+    follow_belief: int = Field(
+        0, ge=0, description="also search the locations of the filter's most probable image and this many images "
+        "after it, so a revisit being tracked survives a weak proposal; 0: HTMap")
     filter_sigma: float = Field(1.0, gt=0, description="std of the Bayes filter's Gaussian diffusion, in images")
     verify_candidates: int = Field(1, ge=1, description="most probable images verified, best first, until one "
                                    "passes (HTMap verifies 1)")
@@ -87,17 +90,34 @@ def validate(data: dict[str, Any], source: str = "configuration") -> Config:
         raise ConfigError(f"{source}: {_describe(exc)}") from None
 
 
+PRESETS = Path(__file__).with_name("presets")
+
+
+def presets() -> list[str]:
+    """Names of the configurations shipped with the package (``--config NAME``)."""
+    return sorted(p.stem for p in PRESETS.glob("*.yaml"))
+
+
+def resolve_config_path(path: str | Path) -> Path:
+    """A configuration file, or the shipped preset of that name when no such file exists."""
+    path = Path(path)
+    if not path.exists() and path.suffix == "" and (PRESETS / f"{path.name}.yaml").is_file():
+        return PRESETS / f"{path.name}.yaml"
+    return path
+
+
 def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
-    """Read a YAML or JSON configuration file (or the defaults) and apply ``key=value`` overrides."""
+    """Read a YAML or JSON configuration file or preset (or the defaults) and apply ``key=value`` overrides."""
     data: dict[str, Any] = {}
     source = "configuration"
     if path is not None:
-        path = Path(path)
+        path = resolve_config_path(path)
         source = str(path)
         try:
             text = path.read_text()
         except OSError as exc:
-            raise ConfigError(f"cannot read configuration {path}: {exc.strerror}") from None
+            raise ConfigError(f"cannot read configuration {path}: {exc.strerror} "
+                              f"(shipped presets: {', '.join(presets())})") from None
         try:
             data = yaml.safe_load(text) or {}
         except yaml.YAMLError as exc:

@@ -152,6 +152,8 @@ class LoopDetector:
                 proposals = self.proposer(self, frame, g)
             else:
                 proposals = self.map.propose(g, p.t_llc, self.active, p.max_proposals)
+                if p.follow_belief and len(self.filter):
+                    proposals = sorted(set(proposals).union(self._followed_locations(p.follow_belief)))
         with _timed(timings, "search"):
             scores = self._search(proposals, feats, frame.index)
         with _timed(timings, "filter"):
@@ -179,6 +181,16 @@ class LoopDetector:
             candidate_locations=proposals, new_location=opened,
         )
 
+    def _followed_locations(self, after: int) -> set[int]:
+        """Locations of the filter's most probable image and the ``after`` images mapped after it.
+
+        A revisit moves forward through the old traversal, so the images just after the belief's
+        peak are where the next match is, even when the global descriptor does not propose them.
+        """
+        peak = int(np.argmax(self.filter.belief))
+        stop = min(peak + after + 1, len(self.map.image_location))
+        return set(self.map.image_location[peak:stop])
+
     def _search(self, proposals: list[int], feats: Features, frame_index: int) -> dict[int, float]:
         """Scores of the old-enough images of the proposed locations (others keep the filter's prior)."""
         newest_allowed = frame_index - self.recent_window
@@ -202,10 +214,10 @@ class LoopDetector:
         if p.flat:
             target = 0 if len(m) else m.open_location(g)
             opened = len(m.locations[0].images) == 0
-        elif loop_image is not None:
+        elif loop_image is not None and len(m.locations[m.image_location[loop_image]].images) < p.max_location_images:
+            # a loop into a full location places the frame as if there were none: opening a location
+            # instead would give every frame of a long revisit a location of its own
             target = m.image_location[loop_image]
-            if len(m.locations[target].images) >= p.max_location_images:
-                target, opened = m.open_location(g), True
             if self.active is not None:
                 m.link(self.active, target)
         elif self.active is None:

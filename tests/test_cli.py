@@ -53,6 +53,16 @@ def test_config_file_and_overrides(image_folder, tmp_path):
     assert "t_inliers: 60" in saved and "t_llc: 0.5" in saved and "name: fast-teblid" in saved
 
 
+def test_shipped_preset_by_name_and_a_missing_one_lists_them(image_folder, tmp_path):
+    out = tmp_path / "run"
+    proc = cli("run", image_folder, "--out", out, "--config", "large-scale", "--set", "max_proposals=3")
+    assert proc.returncode == 0, proc.stderr
+    saved = (out / "config.yaml").read_text()
+    assert "follow_belief: 5" in saved and "location_update: members" in saved and "max_proposals: 3" in saved
+    proc = cli("run", image_folder, "--out", tmp_path / "other", "--config", "no-such-preset")
+    assert proc.returncode == 1 and "no-such-preset" in proc.stderr and "large-scale" in proc.stderr
+
+
 @pytest.mark.parametrize("args, message", [
     (["--set", "t_llc=2"], "detector.t_llc"),
     (["--set", "no_such_key=1"], "no_such_key"),

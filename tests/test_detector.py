@@ -129,6 +129,44 @@ def test_blank_frame_is_skipped_and_leaves_the_state_alone():
     assert np.array_equal(det.filter.belief, belief) and len(det.map) == n_loc and len(det) == 4
 
 
+def test_loops_into_full_locations_fill_new_locations_in_turn():
+    frames, _ = panorama_sequence()
+    det = LoopDetector(config(recent_window=10, t_inliers=30, t_nn=10.0, max_location_images=4))
+    results = [det.process(img) for img in frames]
+    assert sum(r.loop is not None for r in results[40:]) >= 2  # the revisit does close loops...
+    sizes = [len(loc.images) for loc in det.map.locations]
+    # ...into full locations, so its frames fill locations of their own four at a time
+    assert max(sizes) == 4 and len(sizes) == -(-len(frames) // 4)
+
+
+class NoiseDescriptor:
+    """A global descriptor that says nothing about the place: location proposals are chance."""
+
+    name = "noise"
+    metric = "euclidean"
+    default_t_nn = 100.0
+    dim = 8
+
+    def describe(self, frame):
+        return np.random.default_rng(frame.index).random(self.dim)
+
+    def describe_batch(self, frames):
+        return np.stack([self.describe(f) for f in frames])
+
+
+def test_following_the_belief_keeps_tracking_a_revisit_the_descriptor_does_not_propose():
+    frames, positions = panorama_sequence()
+    found = {}
+    for follow in (0, 5):
+        det = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=1,
+                                  follow_belief=follow), descriptor=NoiseDescriptor())
+        loops = {r.index: r.loop.match for r in (det.process(img) for img in frames) if r.loop}
+        assert all(is_true_loop(positions, q, m) for q, m in loops.items())
+        found[follow] = len(loops)
+    revisits = len(frames) - 40
+    assert found[5] >= 0.8 * revisits and found[5] >= 2 * found[0], found
+
+
 class BrokenDescriptor:
     name = "broken"
     metric = "euclidean"

@@ -53,7 +53,7 @@ def sweep_command(
     margin: int = typer.Option(10, "--margin", "-m"),
     locations: str = typer.Option("10:250", help="LO:HI locations that t_nn=auto aims to span"),
     oracle: bool = typer.Option(False, help="also run each point with the ground-truth location proposals"),
-    config: Optional[Path] = typer.Option(None, "--config", "-c", help="base configuration (YAML/JSON)"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="base configuration (YAML/JSON file, or a shipped preset: large-scale)"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="base configuration override key=value"),
 ) -> None:
     """Run a grid of descriptors x parameters; write results.csv, PNG plots and index.html."""

@@ -1,0 +1,12 @@
+# Long sequences from a 10-15 Hz camera (tens of thousands of frames): the per-frame cost stops
+# growing with the map while recall stays that of searching every image.
+detector:
+  # the mean of every member image: a long location's descriptor does not drift to its newest images
+  location_update: members
+  # small locations (20 s at 10 Hz): a proposal costs 200 images' search, not 500
+  max_location_images: 200
+  # the five locations most similar to the frame are searched, however many pass t_llc
+  max_proposals: 5
+  # and those holding the filter's peak image and the five after it: a revisit being tracked
+  # goes on where the global descriptor alone would not propose it
+  follow_belief: 5
