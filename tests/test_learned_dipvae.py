@@ -136,3 +136,24 @@ def test_bad_weights(tmp_path: Path, tiny_weights: Path):
         plugins.create("descriptor", "dipvae-r64", weights=str(junk))
     with pytest.raises(LoopClosureError, match="32 px"):
         plugins.create("descriptor", "dipvae-r64", weights=str(tiny_weights))
+
+
+def test_equalized_input_makes_the_descriptor_exposure_invariant(tiny_weights: Path, tmp_path: Path):
+    from loopclosure_plugins.learned.dipvae import DipVaeDescriptor
+
+    base = colour(3, (120, 160))
+    darker = (base * [0.6, 0.7, 0.5] + 30).astype(np.uint8)  # the same view under other light
+    frames = [Frame(0, base), Frame(1, darker), Frame(2, colour(50, (120, 160)))]
+    d = DipVaeDescriptor(size=32, weights=str(tiny_weights))
+    assert d.equalize  # the train command's default
+    g = d.describe_batch(frames)
+    assert np.linalg.norm(g[0] - g[1]) < 0.25 * np.linalg.norm(g[0] - g[2])
+
+    images = json.loads(tiny_weights.with_suffix(".json").read_text())["config"]["images"][0]
+    raw = tmp_path / "raw.pt"
+    assert cli("train", "dipvae", "--images", images, "--size", "32", "--epochs", "1", "--batch-size", "4",
+               "--no-equalize", "--out", str(raw)) == 0
+    d = DipVaeDescriptor(size=32, weights=str(raw))
+    assert not d.equalize and json.loads(raw.with_suffix(".json").read_text())["config"]["equalize"] is False
+    g = d.describe_batch(frames)
+    assert np.linalg.norm(g[0] - g[1]) > 0.25 * np.linalg.norm(g[0] - g[2])  # without it, exposure shows

@@ -24,6 +24,7 @@ def train_dipvae(
     beta: float = typer.Option(1.0, help="weight of the KL term"),
     seed: int = typer.Option(0),
     max_per_folder: int = typer.Option(0, min=0, help="use an even subsample of at most this many images per folder"),
+    equalize: bool = typer.Option(True, help="equalise each image's luminance histogram first (exposure-invariant)"),
     checkpoint: Optional[Path] = typer.Option(None, help="checkpoint file [default: OUT with suffix .ckpt]"),
     resume: bool = typer.Option(True, help="continue from the checkpoint's last finished epoch"),
     device: Optional[str] = typer.Option(None, help="torch device [default: cuda when present, else cpu]"),
@@ -38,7 +39,7 @@ def train_dipvae(
     check_images(*images)
     config = TrainConfig(images=[str(p) for p in images], size=size, latent=latent, epochs=epochs,
                          batch_size=batch_size, lr=lr, lambda_od=lambda_od, lambda_d=lambda_d, beta=beta,
-                         seed=seed, max_images_per_folder=max_per_folder, device=device)
+                         seed=seed, max_images_per_folder=max_per_folder, equalize=equalize, device=device)
     checkpoint = checkpoint or out.with_suffix(".ckpt")
     with progress_bar("loading") as bar:
         task = bar.add_task("images", total=None, info="")

@@ -54,6 +54,8 @@ class DipVaeDescriptor:
         self.dim = shape.latent
         # the median consecutive-frame distance on the training sequences, measured when training
         self.default_t_nn = float(data["t_nn"])
+        # what the encoder was trained on: luminance-equalised images, or raw ones (older weights)
+        self.equalize = data.get("input", "raw") == "equalized"
         # one thread: ~10 M multiply-adds per image gain nothing from splitting, and lose on a busy CPU
         self.device = torch_device(device, threads)
         self.batch_size = batch_size
@@ -69,6 +71,6 @@ class DipVaeDescriptor:
         with torch.inference_mode():
             for start in range(0, len(frames), self.batch_size):
                 chunk = frames[start:start + self.batch_size]
-                x = batch_tensor(chunk, self.size, self.size).to(self.device).contiguous(memory_format=torch.channels_last)
+                x = batch_tensor(chunk, self.size, self.size, equalize=self.equalize).to(self.device).contiguous(memory_format=torch.channels_last)
                 out[start:start + len(chunk)] = self.encoder.mean(x).float().cpu().numpy()
         return out

@@ -16,7 +16,7 @@ from loopclosure.types import Frame
 
 from .calibration import consecutive_t_nn
 from .dipvae import WEIGHTS_FORMAT
-from .runtime import rgb_resized, torch_device
+from .runtime import equalized, rgb_resized, torch_device
 
 StepCallback = Callable[[int, int, int, dict], None]  # (epoch, step, steps per epoch, metrics)
 
@@ -34,6 +34,7 @@ class TrainConfig:
     beta: float = 1.0
     seed: int = 0
     max_images_per_folder: int = 0  # 0: all; else an even subsample, for quick runs
+    equalize: bool = True  # train (and describe) on luminance-equalised images: exposure-invariant
     device: str | None = None
 
     def architecture(self) -> dict:
@@ -134,7 +135,7 @@ def train(config: TrainConfig, out: Path, checkpoint: Path, data: TrainingSet,
         optimiser.load_state_dict(state["optimiser"])
         first_epoch = int(state["epoch"]) + 1
         history = list(state["history"])
-    images = data.images
+    images = equalized(data.images) if config.equalize and len(data.images) else data.images
     if len(images) < 2:
         raise InputError(f"training needs at least 2 images, got {len(images)}")
     steps = max(1, len(images) // config.batch_size)
@@ -167,6 +168,6 @@ def train(config: TrainConfig, out: Path, checkpoint: Path, data: TrainingSet,
               "images": int(len(images))}
     _save_torch({"format": WEIGHTS_FORMAT, "shape": model.shape.as_dict(),
                  "encoder": {k: v.cpu() for k, v in model.encoder.state_dict().items()},
-                 "t_nn": t_nn, "recipe": json.dumps(report)}, out)
+                 "t_nn": t_nn, "input": "equalized" if config.equalize else "raw", "recipe": json.dumps(report)}, out)
     atomic_write_text(out.with_suffix(".json"), json.dumps(report, indent=2) + "\n")
     return report

@@ -59,12 +59,33 @@ def rgb_resized(frame: Frame, width: int, height: int) -> np.ndarray:
     return image[:, :, ::-1]
 
 
+def equalized(images: np.ndarray) -> np.ndarray:
+    """uint8 images (H x W x C, or N of them) with each channel's histogram equalised.
+
+    The image's exposure, contrast and white balance (any increasing map of each channel's
+    values) no longer reach the descriptor: the same place under other light gives nearly the
+    same input, which a reconstruction-trained encoder needs, as overall brightness is the
+    largest thing it would otherwise learn to encode.
+    """
+    import cv2
+
+    if images.ndim == 4:
+        return np.stack([equalized(image) for image in images])
+    if images.ndim == 2:
+        return cv2.equalizeHist(np.ascontiguousarray(images))
+    return np.dstack([cv2.equalizeHist(np.ascontiguousarray(images[:, :, c])) for c in range(images.shape[2])])
+
+
 def batch_tensor(frames: Sequence[Frame], width: int, height: int, mean: np.ndarray | None = None,
-                 std: np.ndarray | None = None):
-    """An N x 3 x H x W float tensor in [0, 1], or standardised by ``mean``/``std`` when given."""
+                 std: np.ndarray | None = None, equalize: bool = False):
+    """An N x 3 x H x W float tensor in [0, 1] (luminance equalised first when asked), or standardised
+    by ``mean``/``std`` when given."""
     import torch
 
-    array = np.stack([rgb_resized(f, width, height) for f in frames]).astype(np.float32) * (1.0 / 255.0)
+    array = np.stack([rgb_resized(f, width, height) for f in frames])
+    if equalize:
+        array = equalized(array)
+    array = array.astype(np.float32) * (1.0 / 255.0)
     if mean is not None:
         array = (array - mean) / std
     return torch.from_numpy(np.ascontiguousarray(array.transpose(0, 3, 1, 2)))
