@@ -53,3 +53,15 @@ def test_bruteforce_matcher_ratio_test():
     pairs = matcher.match(flip_bits(train[:50], 5), train, ratio=0.8)
     assert len(pairs) >= 48
     assert np.all(pairs[:, 0] == pairs[:, 1])
+
+
+def test_bruteforce_matcher_finds_the_pairs_opencv_finds():
+    import cv2
+
+    rng = np.random.default_rng(3)
+    train = random_descriptors(300)
+    query = np.vstack([flip_bits(train[rng.choice(300, 150, replace=False)], 30), random_descriptors(100)])
+    pairs = plugins.create("matcher", "bruteforce").match(query, train, ratio=0.8)
+    knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(query, train, k=2)
+    expected = [(m.queryIdx, m.trainIdx) for m, n in knn if m.distance < 0.8 * n.distance]
+    assert len(expected) > 100 and sorted(map(tuple, pairs.tolist())) == sorted(expected)

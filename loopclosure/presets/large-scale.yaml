@@ -10,3 +10,9 @@ detector:
   # and those holding the filter's peak image and the five after it: a revisit being tracked
   # goes on where the global descriptor alone would not propose it
   follow_belief: 5
+index:
+  name: obindex-ivf
+  options:
+    # four of the 1024 word lists probed per descriptor instead of eight: half the search, and
+    # recall within 0.005 of eight's on a 5,000-frame drive
+    nprobe: 4
