@@ -1,12 +1,12 @@
 """How the full online pipeline scales with the map: the hierarchy against the flat baseline.
 
-    nice -n 5 .venv/bin/python benchmarks/scale.py --frames 1000 2000 5000 21815 --flat-frames 6000 \\
-        --set detector.max_proposals=10 --out benchmarks/results/scale.json
-    nice -n 5 .venv/bin/python benchmarks/scale.py --frames 1000 2000 5000 --sequence 21815 --flat-frames 0 \\
-        --out benchmarks/results/scale_htmap_proposals.json
+    .venv/bin/python benchmarks/scale.py --frames 1000 2000 5000 21815 --flat-frames 21815 \\
+        --config large-scale --out benchmarks/results/scale.json
+    .venv/bin/python benchmarks/scale.py --frames 1000 2000 5000 --sequence 21815 --flat-frames 0 \\
+        --out benchmarks/results/scale_defaults.json
 
-(the first: at most ten proposed locations searched per frame; the second: HTMap's proposals,
-every location above t_llc, over the first 5,000 frames of the same drive).
+(the first: the ``large-scale`` preset, hierarchy and flat baseline over every frame; the second:
+the default configuration, HTMap's settings, over the first 5,000 frames of the same drive).
 
 One synthetic drive of ``--sequence`` frames (default: the largest ``--frames``; 640 x 480, seed ``--seed``, 10 Hz) is rendered
 once into a raw frame cache (``--cache``, outside the repository; reused by later runs), then
@@ -23,8 +23,9 @@ cost at that map size), and recall / precision against the drive's ground truth 
 its default criterion; a 10-image margin). Flat sizes beyond ``--flat-frames`` were not
 measured; the JSON gives a linear extrapolation for them, labelled as such.
 
-``--descriptor phog`` runs the same benchmark with PHOG; ``--index`` picks the index plugin and
-``--set`` overrides any configuration key for both modes. ``--reuse`` summarises the per-frame
+``--descriptor phog`` runs the same benchmark with PHOG; ``--config`` names a configuration file
+or preset, ``--index`` picks the index plugin and ``--set`` overrides any configuration key, for
+both modes (the flat baseline ignores the location settings). ``--reuse`` summarises the per-frame
 records a mode left in the cache instead of running it again (``runs`` in the JSON says which),
 ``--plot-only`` redraws the PNG.
 The load average before and after is recorded, and per-frame CPU time (``time.process_time``,

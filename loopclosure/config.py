@@ -38,6 +38,9 @@ class DetectorConfig(_Section):
     follow_belief: int = Field(
         0, ge=0, description="also search the locations of the filter's most probable image and this many images "
         "after it, so a revisit being tracked survives a weak proposal; 0: HTMap")
+    location_distance: Literal["descriptor", "nearest_image"] = Field(
+        "descriptor", description="what a frame is compared with to propose locations: descriptor: each "
+        "location's descriptor (HTMap); nearest_image: each location's nearest image old enough to be a candidate")
     filter_sigma: float = Field(1.0, gt=0, description="std of the Bayes filter's Gaussian diffusion, in images")
     verify_candidates: int = Field(1, ge=1, description="most probable images verified, best first, until one "
                                    "passes (HTMap verifies 1)")

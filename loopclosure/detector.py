@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import time
 from contextlib import contextmanager
 from typing import Callable, Iterator
@@ -79,7 +80,8 @@ class LoopDetector:
         self.params = c.detector
         self.t_nn = self.params.t_nn if self.params.t_nn is not None else float(self.descriptor.default_t_nn)
         self.recent_window = resolve_recent_window(self.params.recent_window, fps, sequence_length)
-        self.map = LocationMap(self.descriptor.metric, self._new_index, self.params.location_update)
+        self.map = LocationMap(self.descriptor.metric, self._new_index, self.params.location_update,
+                               self.params.location_distance)
         self.filter = BayesFilter(sigma=self.params.filter_sigma)
         self.active: int | None = None
         self.frame_ids: list[int] = []  # the caller's frame index of each mapped image
@@ -151,7 +153,7 @@ class LoopDetector:
             elif self.proposer is not None:
                 proposals = self.proposer(self, frame, g)
             else:
-                proposals = self.map.propose(g, p.t_llc, self.active, p.max_proposals)
+                proposals = self.map.propose(g, p.t_llc, self.active, p.max_proposals, self._eligible(frame.index))
                 if p.follow_belief and len(self.filter):
                     proposals = sorted(set(proposals).union(self._followed_locations(p.follow_belief)))
         with _timed(timings, "search"):
@@ -180,6 +182,11 @@ class LoopDetector:
             candidate=None if candidate is None else self.frame_ids[candidate], candidate_inliers=inliers,
             candidate_locations=proposals, new_location=opened,
         )
+
+    def _eligible(self, frame_index: int) -> int:
+        """How many of the mapped images (a prefix: they are in frame order) are old enough to be candidates."""
+        old_enough = bisect.bisect_right(self.frame_ids, frame_index - self.recent_window)
+        return max(old_enough, self.session_start)
 
     def _followed_locations(self, after: int) -> set[int]:
         """Locations of the filter's most probable image and the ``after`` images mapped after it.

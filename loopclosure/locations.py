@@ -11,6 +11,49 @@ from .distances import distance, minmax
 from .types import BinaryIndex, Metric
 
 
+class ImageDescriptors:
+    """Every mapped image's global descriptor and location, in growing arrays, for nearest-image distances.
+
+    Euclidean and cosine distances to all rows are one matrix-vector product (float32, norms kept
+    per row): under a millisecond for 20,000 images of 128 dimensions. ``einsum`` computes it in
+    this thread; a BLAS ``@`` spreads a product this small over threads that wait on each other
+    (ten times slower on a busy 2-core machine).
+    """
+
+    def __init__(self, metric: Metric) -> None:
+        self.metric = metric
+        self.n = 0
+        self._rows = np.zeros((0, 0), dtype=np.float32)
+        self._sq = np.zeros(0, dtype=np.float32)
+        self.location = np.zeros(0, dtype=np.int64)
+
+    def append(self, g: np.ndarray, location: int) -> None:
+        if self.n == len(self._rows):  # amortised growth: double the capacity
+            capacity = max(256, 2 * len(self._rows))
+            rows = np.zeros((capacity, g.size), dtype=np.float32)
+            if self.n:
+                rows[:self.n] = self._rows[:self.n]
+            self._rows = rows
+            self._sq = np.resize(self._sq, capacity)
+            self.location = np.resize(self.location, capacity)
+        self._rows[self.n] = g
+        self._sq[self.n] = float(self._rows[self.n] @ self._rows[self.n])
+        self.location[self.n] = location
+        self.n += 1
+
+    def distances(self, g: np.ndarray, n: int) -> np.ndarray:
+        """Distance from ``g`` to each of the first ``n`` images."""
+        rows, q = self._rows[:n], np.asarray(g, dtype=np.float32)
+        if self.metric == "euclidean":
+            return np.sqrt(np.maximum(self._sq[:n] - 2.0 * np.einsum("ij,j->i", rows, q) + float(q @ q), 0.0))
+        if self.metric == "cosine":
+            norms = np.sqrt(self._sq[:n]) * float(np.linalg.norm(q))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dots = np.einsum("ij,j->i", rows, q)
+                return 1.0 - np.where(norms > 0, dots / np.where(norms > 0, norms, 1.0), 0.0)
+        return distance(self.metric, g, rows)
+
+
 @dataclass
 class Location:
     """A group of consecutive-looking images summarised by one global descriptor."""
@@ -26,10 +69,13 @@ class LocationMap:
     """Locations, the image -> location assignment, and an undirected graph of linked locations."""
 
     def __init__(self, metric: Metric, new_index: Callable[[], BinaryIndex],
-                 update: Literal["pairwise", "members"] = "pairwise") -> None:
+                 update: Literal["pairwise", "members"] = "pairwise",
+                 compare: Literal["descriptor", "nearest_image"] = "descriptor") -> None:
         self.metric = metric
         self.new_index = new_index
         self.update_rule = update
+        self.compare = compare
+        self.images = ImageDescriptors(metric)
         self.locations: list[Location] = []
         self.image_location: list[int] = []
         self.links: dict[int, set[int]] = {}
@@ -50,15 +96,33 @@ class LocationMap:
             return np.zeros(0)
         return distance(self.metric, g, self.descriptors)
 
-    def propose(self, g: np.ndarray, t_llc: float, active: int | None, limit: int | None = None) -> list[int]:
+    def nearest_image_distances(self, g: np.ndarray, eligible: int) -> np.ndarray:
+        """Per location, the distance from ``g`` to its nearest image among the first ``eligible``
+        images (inf for a location with none of them)."""
+        d = np.full(len(self.locations), np.inf)
+        if eligible > 0:
+            np.minimum.at(d, self.images.location[:eligible], self.images.distances(g, eligible))
+        return d
+
+    def propose(self, g: np.ndarray, t_llc: float, active: int | None, limit: int | None = None,
+                eligible: int | None = None) -> list[int]:
         """Locations with 1 - d_n(g, L) > t_llc, plus the active one (d_n min-max normalised).
 
-        ``limit`` keeps only that many of the most similar ones (ties: the older location), so
-        the number of locations searched per frame stops growing with the map.
+        d(g, L) is the distance to the location's descriptor (HTMap), or with ``compare=
+        "nearest_image"`` to its nearest image among the first ``eligible`` (the images old enough
+        to be candidates; locations with none are not proposed). ``limit`` keeps only that many
+        of the most similar ones (ties: the older location), so the number of locations searched
+        per frame stops growing with the map.
         """
         if not self.locations:
             return []
-        similar = 1.0 - minmax(self.distances(g))
+        if self.compare == "nearest_image":
+            d = self.nearest_image_distances(g, len(self.image_location) if eligible is None else eligible)
+            finite = np.isfinite(d)
+            similar = np.full(d.size, -1.0)
+            similar[finite] = 1.0 - minmax(d[finite])
+        else:
+            similar = 1.0 - minmax(self.distances(g))
         above = np.flatnonzero(similar > t_llc)
         if limit is not None and above.size > limit:
             above = above[np.argsort(-similar[above], kind="stable")[:limit]]
@@ -94,6 +158,7 @@ class LocationMap:
             loc.descriptor = loc.descriptor_sum / len(loc.images)
         self._descriptors[location] = loc.descriptor
         self.image_location.append(location)
+        self.images.append(g, location)
 
     def link(self, a: int, b: int) -> None:
         if a != b:

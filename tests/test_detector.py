@@ -108,6 +108,23 @@ def test_max_proposals_keeps_the_most_similar_locations_and_the_active_one():
     assert m.propose(g, 0.5, active=None, limit=10) == [0, 1, 2, 3, 4, 5]
 
 
+def test_nearest_image_proposals_compare_with_the_old_enough_members():
+    from loopclosure.locations import LocationMap
+
+    rng = np.random.default_rng(0)
+    m = LocationMap("euclidean", lambda: plugins.create("index", "obindex-ivf"), "members", "nearest_image")
+    # location 0: images at x = 0 and x = 10 (its mean at 5); location 1: images at 4 and 6 (mean 5)
+    for image, (loc, x) in enumerate([(0, 0.0), (1, 4.0), (1, 6.0), (0, 10.0)]):
+        if loc == len(m):
+            m.open_location(np.array([x, 0.0]))
+        m.add_image(loc, image, np.array([x, 0.0]), rng.integers(0, 256, (20, 32), dtype=np.uint8))
+    g = np.array([9.5, 0.0])
+    assert m.propose(g, 0.5, active=None, limit=1) == [0]  # its image at 10 is the nearest
+    assert m.propose(g, 0.5, active=None, limit=1, eligible=3) == [1]  # ...unless that image is too recent
+    assert m.propose(g, 0.5, active=None, limit=1, eligible=1) == [0]  # location 1 has no eligible image
+    np.testing.assert_allclose(m.images.distances(g, 4), [9.5, 5.5, 3.5, 0.5], rtol=1e-6)
+
+
 def test_max_proposals_bounds_the_locations_searched():
     frames, positions = panorama_sequence()
     capped = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=2))

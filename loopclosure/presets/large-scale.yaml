@@ -5,6 +5,9 @@ detector:
   location_update: members
   # small locations (20 s at 10 Hz): a proposal costs 200 images' search, not 500
   max_location_images: 200
+  # a location is as near as its nearest image old enough to be a candidate: a 20 s location's
+  # mean blurs the stretch it covers, one of its images matches the place
+  location_distance: nearest_image
   # the five locations most similar to the frame are searched, however many pass t_llc
   max_proposals: 5
   # and those holding the filter's peak image and the five after it: a revisit being tracked
