@@ -237,6 +237,8 @@ class LoopDetector:
                 m.link(self.active, target)
             else:
                 target = self.active
+        if loop_image is not None and not p.flat:
+            m.link(target, m.image_location[loop_image])  # also when the loop's location was full
         image = len(self.frame_ids)
         m.add_image(target, image, g, feats.descriptors)
         self.frame_ids.append(frame.index)
