@@ -75,7 +75,8 @@ class LocationMap:
         self.new_index = new_index
         self.update_rule = update
         self.compare = compare
-        self.images = ImageDescriptors(metric)
+        # every image's descriptor, kept only where proposals compare with images
+        self.images = ImageDescriptors(metric) if compare == "nearest_image" else None
         self.locations: list[Location] = []
         self.image_location: list[int] = []
         self.links: dict[int, set[int]] = {}
@@ -158,7 +159,8 @@ class LocationMap:
             loc.descriptor = loc.descriptor_sum / len(loc.images)
         self._descriptors[location] = loc.descriptor
         self.image_location.append(location)
-        self.images.append(g, location)
+        if self.images is not None:
+            self.images.append(g, location)
 
     def link(self, a: int, b: int) -> None:
         if a != b:

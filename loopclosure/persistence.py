@@ -158,7 +158,8 @@ def _restore(det, manifest: dict, a: dict[str, np.ndarray]) -> None:
         loc.images.append(image)
         loc.index.add(image, feats.descriptors)  # rebuilds the derived index, in the original order
         m.image_location.append(loc_id)
-        m.images.append(a["image_descriptors"][image], loc_id)
+        if m.images is not None:
+            m.images.append(a["image_descriptors"][image], loc_id)
         det.image_features.append(feats)
         det.image_descriptors.append(a["image_descriptors"][image].copy())
     for loc_id, loc in enumerate(m.locations):

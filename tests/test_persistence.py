@@ -23,18 +23,19 @@ def sequence():
     return frames
 
 
-def config():
-    return load_config(None, ["recent_window=8", "t_inliers=30"])
+def config(preset=None):
+    return load_config(preset, ["recent_window=8", "t_inliers=30"])
 
 
 def outcomes(results):
     return [(r.location, r.loop.match if r.loop else None, r.candidate, r.candidate_inliers) for r in results]
 
 
-def test_save_load_continue_equals_an_uninterrupted_run(sequence, tmp_path):
-    whole = LoopDetector(config())
+@pytest.mark.parametrize("preset", [None, "large-scale"])
+def test_save_load_continue_equals_an_uninterrupted_run(sequence, tmp_path, preset):
+    whole = LoopDetector(config(preset))
     expected = outcomes([whole.process(img) for img in sequence])
-    first = LoopDetector(config())
+    first = LoopDetector(config(preset))
     head = [first.process(img) for img in sequence[:20]]
     save_map(first, tmp_path / "m.lcmap")
     restored, manifest = load_map(tmp_path / "m.lcmap")
