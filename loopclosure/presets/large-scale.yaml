@@ -1,5 +1,5 @@
-# Long sequences from a 10-15 Hz camera (tens of thousands of frames): the per-frame cost stops
-# growing with the map while recall stays that of searching every image.
+# Long sequences from a 10-15 Hz camera (tens of thousands of frames): the per-frame cost nearly
+# stops growing with the map, at a recall close to that of searching every image.
 detector:
   # the mean of every member image: a long location's descriptor does not drift to its newest images
   location_update: members
