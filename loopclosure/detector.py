@@ -147,17 +147,18 @@ class LoopDetector:
 
     def _detect(self, frame: Frame, g: np.ndarray, feats: Features, timings: dict[str, float]) -> FrameResult:
         p = self.params
+        eligible = self._eligible(frame.index)
         with _timed(timings, "proposals"):
             if p.flat:
                 proposals = [0] if len(self.map) else []
             elif self.proposer is not None:
                 proposals = self.proposer(self, frame, g)
             else:
-                proposals = self.map.propose(g, p.t_llc, self.active, p.max_proposals, self._eligible(frame.index))
+                proposals = self.map.propose(g, p.t_llc, self.active, p.max_proposals, eligible)
                 if p.follow_belief and len(self.filter):
                     proposals = sorted(set(proposals).union(self._followed_locations(p.follow_belief)))
         with _timed(timings, "search"):
-            scores = self._search(proposals, feats, frame.index)
+            scores = self._search(proposals, feats, eligible)
         with _timed(timings, "filter"):
             self.filter.predict()
             if len(self.filter):
@@ -198,18 +199,16 @@ class LoopDetector:
         stop = min(peak + after + 1, len(self.map.image_location))
         return set(self.map.image_location[peak:stop])
 
-    def _search(self, proposals: list[int], feats: Features, frame_index: int) -> dict[int, float]:
-        """Scores of the old-enough images of the proposed locations (others keep the filter's prior)."""
-        newest_allowed = frame_index - self.recent_window
+    def _search(self, proposals: list[int], feats: Features, eligible: int) -> dict[int, float]:
+        """Scores of the proposed locations' images among the first ``eligible`` (the old-enough ones;
+        others keep the filter's prior)."""
         scores: dict[int, float] = {}
-        earlier_session = self.session_start
         for loc_id in proposals:
             loc = self.map.locations[loc_id]
-            first = loc.images[0]
-            if first >= earlier_session and self.frame_ids[first] > newest_allowed:
+            if loc.images[0] >= eligible:
                 continue  # every image of this location is too recent
             for image, s in loc.index.search(feats.descriptors, self.params.ratio).items():
-                if image < earlier_session or self.frame_ids[image] <= newest_allowed:
+                if image < eligible:
                     scores[image] = s
         return scores
 
