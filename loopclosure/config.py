@@ -23,9 +23,18 @@ class DetectorConfig(_Section):
     t_llc: float = Field(0.65, ge=0, le=1, description="location proposal threshold on 1 - normalised distance")
     max_proposals: int | None = Field(
         None, ge=1, description="search at most this many of the proposed locations, the most similar (plus the "
-        "active one); None: every location above t_llc (HTMap)")
+        "active one, and those of a tracked revisit or followed belief); None: every location above t_llc (HTMap)")
     ratio: float = Field(0.8, gt=0, le=1, description="nearest-neighbour ratio test")
-    t_inliers: int = Field(45, ge=8, description="fundamental-matrix inliers needed to accept a loop")
+    t_inliers: int = Field(45, ge=8, description="epipolar inliers that accept a loop on one frame's evidence (HTMap)")
+    t_inliers_weak: int | None = Field(
+        20, ge=8, description="fewer inliers, down to this many, accept a loop when recent frames agree on the "
+        "place (see min_agreeing); None: every loop needs t_inliers (HTMap)")
+    min_agreeing: int = Field(
+        3, ge=1, description="consecutive frames whose weak matches agree on one place before the last is "
+        "accepted; a weak match continuing an accepted loop needs no more")
+    consistency_radius: int = Field(
+        3, ge=0, description="images apart, per frame elapsed, that two frames' matches may be and still agree")
+    consistency_gap: int = Field(2, ge=1, description="frames apart that two agreeing hypotheses may be")
     max_location_images: int = Field(500, ge=1, description="a location holding this many images is full")
     recent_window: int | None = Field(
         None, ge=0,
@@ -44,7 +53,12 @@ class DetectorConfig(_Section):
     filter_sigma: float = Field(1.0, gt=0, description="std of the Bayes filter's Gaussian diffusion, in images")
     verify_candidates: int = Field(1, ge=1, description="most probable images verified, best first, until one "
                                    "passes (HTMap verifies 1)")
-    ransac_threshold: float = Field(3.0, gt=0, description="epipolar distance (pixels) for a RANSAC inlier")
+    geometry: Literal["essential", "fundamental"] = Field(
+        "essential", description="verification model: essential: a calibrated essential matrix, inliers in front "
+        "of both cameras (the source's intrinsics, else a prior camera); fundamental: HTMap's fundamental matrix")
+    ransac_threshold: float | None = Field(
+        None, gt=0, description="epipolar distance (pixels) for a RANSAC inlier; None: 0.3% of the image "
+        "diagonal (1.9 px at 512x384, 0.6 px at 160x120)")
     flat: bool = Field(False, description="search every past image, without locations (a baseline)")
     seed: int = Field(0, description="seed of RANSAC and every random choice")
 
@@ -145,7 +159,8 @@ def apply_override(data: dict[str, Any], item: str) -> None:
     if len(parts) == 1 and parts[0] in _DETECTOR_KEYS:
         parts = ["detector", parts[0]]
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
+        # "none" too: Python's spelling of an unset key is what users type for one
+        value = yaml.safe_load(raw) if raw.strip() and raw.strip().lower() != "none" else None
     except yaml.YAMLError:
         value = raw
     node = data

@@ -12,11 +12,12 @@ import numpy as np
 from . import plugins
 from .bayes import BayesFilter, likelihood_from_scores
 from .config import Config
+from .consistency import LoopConsistency
 from .errors import PluginError
 from .io import to_gray, to_uint8
 from .locations import LocationMap
 from .types import BinaryIndex, Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LoopClosure, Matcher
-from .verify import verify_epipolar
+from .verify import Verification, epipolar_threshold, prior_camera, verify_epipolar
 
 STAGES = ("descriptor", "features", "proposals", "search", "filter", "verification", "update")
 
@@ -83,10 +84,15 @@ class LoopDetector:
         self.map = LocationMap(self.descriptor.metric, self._new_index, self.params.location_update,
                                self.params.location_distance)
         self.filter = BayesFilter(sigma=self.params.filter_sigma)
+        p = self.params
+        self.consistency = None if p.t_inliers_weak is None or p.t_inliers_weak >= p.t_inliers else \
+            LoopConsistency(p.t_inliers_weak, p.min_agreeing, p.consistency_radius, p.consistency_gap)
         self.active: int | None = None
         self.frame_ids: list[int] = []  # the caller's frame index of each mapped image
         self.image_features: list[Features] = []
         self.image_descriptors: list[np.ndarray] = []
+        # each mapped image's intrinsics, given or assumed (None in maps saved without them: the query's)
+        self.image_cameras: list[np.ndarray | None] = []
         self._next_index = 0
         self.session_start = 0  # first image of the current session; earlier sessions are never "recent"
 
@@ -142,12 +148,15 @@ class LoopDetector:
         """Begin a new session on the current map: its images may close loops with every earlier session's."""
         self.session_start = len(self.frame_ids)
         self.active = None
+        if self.consistency is not None:
+            self.consistency.reset()
         if len(self.filter):  # where the last session ended says nothing about where this one starts
             self.filter.belief = np.full(len(self.filter), 1.0 / len(self.filter))
 
     def _detect(self, frame: Frame, g: np.ndarray, feats: Features, timings: dict[str, float]) -> FrameResult:
         p = self.params
         eligible = self._eligible(frame.index)
+        expected = self._expected_images(frame.index, eligible)
         with _timed(timings, "proposals"):
             if p.flat:
                 proposals = [0] if len(self.map) else []
@@ -155,27 +164,22 @@ class LoopDetector:
                 proposals = self.proposer(self, frame, g)
             else:
                 proposals = self.map.propose(g, p.t_llc, self.active, p.max_proposals, eligible)
+                extra = set()
                 if p.follow_belief and len(self.filter):
-                    proposals = sorted(set(proposals).union(self._followed_locations(p.follow_belief)))
+                    extra |= self._followed_locations(p.follow_belief)
+                if expected is not None:  # where the revisit being tracked goes on
+                    extra |= set(self.map.image_location[expected[0]:expected[1] + 1])
+                if extra:
+                    proposals = sorted(set(proposals) | extra)
         with _timed(timings, "search"):
             scores = self._search(proposals, feats, eligible)
         with _timed(timings, "filter"):
             self.filter.predict()
             if len(self.filter):
                 self.filter.update(likelihood_from_scores(len(self.filter), scores))
-            ranked = sorted(scores, key=lambda i: -self.filter.belief[i])[: p.verify_candidates]
-        loop = None
-        candidate, inliers = (ranked[0], 0) if ranked else (None, 0)
+            candidates = self._candidates(scores, expected)
         with _timed(timings, "verification"):
-            for image in ranked:
-                v = verify_epipolar(feats, self.image_features[image], self.matcher, p.ratio,
-                                    p.ransac_threshold, seed=p.seed * 1_000_003 + frame.index)
-                if v.inliers > inliers or image == ranked[0]:
-                    candidate, inliers = image, v.inliers
-                if v.inliers >= p.t_inliers:
-                    loop = LoopClosure(frame.index, self.frame_ids[image], v.inliers,
-                                       float(self.filter.belief[image]), v.query_points, v.match_points)
-                    break
+            loop, candidate, inliers = self._verify(frame, feats, candidates)
         with _timed(timings, "update"):
             location, opened = self._update_map(g, feats, frame, loop_image=candidate if loop else None)
         return FrameResult(
@@ -183,6 +187,66 @@ class LoopDetector:
             candidate=None if candidate is None else self.frame_ids[candidate], candidate_inliers=inliers,
             candidate_locations=proposals, new_location=opened,
         )
+
+    def _expected_images(self, frame_index: int, eligible: int) -> tuple[int, int] | None:
+        """The old-enough images [lo, hi] where a tracked revisit continues, or None."""
+        if self.consistency is None:
+            return None
+        window = self.consistency.expected(frame_index)
+        if window is None:
+            return None
+        lo, hi = max(window[0], 0), min(window[1], eligible - 1)
+        return (lo, hi) if lo <= hi else None
+
+    def _candidates(self, scores: dict[int, float], expected: tuple[int, int] | None) -> list[int]:
+        """The images to verify, in order: the filter's most probable ones (HTMap), the image this
+        frame's own search scores highest, and the highest-scored image where a tracked revisit
+        continues. The filter's belief lags a revisit by a frame or two (its likelihood only
+        multiplies the prior by about 1-3), so on a sparse sequence its peak often sits on the
+        image before the right one while the search already points at the right one."""
+        by_belief = sorted(scores, key=lambda i: -self.filter.belief[i])[: self.params.verify_candidates]
+        by_score = sorted(scores, key=lambda i: -scores[i])
+        chosen = list(by_belief)
+        if by_score and by_score[0] not in chosen:
+            chosen.append(by_score[0])
+        if expected is not None and not any(expected[0] <= c <= expected[1] for c in chosen):
+            chosen += [c for c in by_score if expected[0] <= c <= expected[1]][:1]
+        return chosen
+
+    def _verify(self, frame: Frame, feats: Features, candidates: list[int]) -> tuple[LoopClosure | None, int | None, int]:
+        """Verify the candidates in turn until one is a loop: alone with ``t_inliers`` inliers, or with
+        ``t_inliers_weak`` when the recent frames agree (see ``consistency``)."""
+        p = self.params
+        threshold = epipolar_threshold(p.ransac_threshold, frame.image.shape)
+        camera = self._camera(frame)
+        best: tuple[int, Verification] | None = None
+        loop = None
+        weakest = p.t_inliers if self.consistency is None else self.consistency.weak_inliers
+        for rank, image in enumerate(candidates):
+            # the first candidate's inliers are always counted (they are reported); a further one
+            # with fewer matches than a loop needs inliers is not worth a RANSAC
+            v = verify_epipolar(feats, self.image_features[image], self.matcher, p.ratio, threshold,
+                                seed=p.seed * 1_000_003 + frame.index, geometry=p.geometry,
+                                cameras=(camera, camera if self.image_cameras[image] is None else self.image_cameras[image]),
+                                min_matches=weakest if rank else None)
+            if best is None or v.inliers > best[1].inliers:
+                best = (image, v)
+            strong = v.inliers >= p.t_inliers
+            if strong or (self.consistency is not None and v.inliers >= self.consistency.weak_inliers
+                          and self.consistency.is_consistent(frame.index, image)):
+                best = (image, v)
+                loop = LoopClosure(frame.index, self.frame_ids[image], v.inliers,
+                                   float(self.filter.belief[image]), v.query_points, v.match_points)
+                break
+        if best is None:
+            return None, None, 0
+        if self.consistency is not None:
+            self.consistency.record(frame.index, best[0], best[1].inliers, loop is not None)
+        return loop, best[0], best[1].inliers
+
+    @staticmethod
+    def _camera(frame: Frame) -> np.ndarray:
+        return prior_camera(frame.image.shape) if frame.camera is None else np.asarray(frame.camera, dtype=np.float64)
 
     def _eligible(self, frame_index: int) -> int:
         """How many of the mapped images (a prefix: they are in frame order) are old enough to be candidates."""
@@ -243,6 +307,7 @@ class LoopDetector:
         self.frame_ids.append(frame.index)
         self.image_features.append(feats)
         self.image_descriptors.append(g)
+        self.image_cameras.append(self._camera(frame))
         self.filter.add_pose()
         self.active = target
         return target, opened

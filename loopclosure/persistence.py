@@ -9,7 +9,9 @@ member) holding a JSON manifest and the arrays below. Format version 1:
 - ``frame_ids`` (n,), ``image_location`` (n,), ``image_descriptors`` (n, dim),
   ``feature_offsets`` (n+1,), ``feature_points`` (N, 2), ``feature_descriptors`` (N, bytes);
 - ``location_descriptors`` (L, dim), ``location_sums`` (L, dim), ``links`` (E, 2);
-- ``belief`` (n,), ``scalars`` = [active or -1, next frame index, session start].
+- ``belief`` (n,), ``scalars`` = [active or -1, next frame index, session start];
+- optional (absent from older maps): ``image_cameras`` (n, 3, 3) each image's intrinsics, and
+  the manifest's ``consistency``, the recent loop hypotheses as [frame, image, inliers, accepted].
 
 The per-location binary indexes are derived data: loading rebuilds them by adding every
 image's descriptors again in the original order, which gives the same index bit for bit
@@ -63,6 +65,8 @@ def save_map(detector, path: str | Path, records: list[dict] | None = None, extr
         "images": n, "locations": len(locs),
         "location_images": [list(map(int, loc.images)) for loc in locs],
         "records": records, "extra": extra or {},
+        "consistency": [] if d.consistency is None else [
+            [h.frame, h.image, h.inliers, h.accepted] for h in d.consistency.recent],
     }
     arrays: dict[str, Any] = {
         "manifest": np.frombuffer(json.dumps(manifest).encode(), dtype=np.uint8),
@@ -79,6 +83,8 @@ def save_map(detector, path: str | Path, records: list[dict] | None = None, extr
                             dtype=np.int64).reshape(-1, 2),
         "belief": d.filter.belief.astype(np.float64),
         "scalars": np.asarray([-1 if d.active is None else d.active, d._next_index, d.session_start], dtype=np.int64),
+        "image_cameras": np.asarray([np.full((3, 3), np.nan) if k is None else k for k in d.image_cameras],
+                                    dtype=np.float64).reshape(n, 3, 3),
     }
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
@@ -168,6 +174,12 @@ def _restore(det, manifest: dict, a: dict[str, np.ndarray]) -> None:
         m._descriptors[loc_id] = loc.descriptor
     for x, y in a["links"].tolist():
         m.link(x, y)
+    cameras = a.get("image_cameras")
+    det.image_cameras = [None] * len(image_location) if cameras is None else [
+        None if np.isnan(k).any() else k.copy() for k in cameras]
+    if det.consistency is not None:
+        for frame, image, inliers, accepted in manifest.get("consistency") or []:
+            det.consistency.record(frame, image, inliers, bool(accepted))
     det.frame_ids = a["frame_ids"].tolist()
     det.filter.belief = a["belief"].copy()
     active, next_index, session_start = a["scalars"].tolist()

@@ -15,7 +15,8 @@ class Frame:
     """One input image and what is known about it.
 
     ``image`` is uint8 (grey HxW or BGR HxWx3, as OpenCV reads it). ``labels`` is an
-    optional per-pixel semantic label image for descriptors that use one (LoST).
+    optional per-pixel semantic label image for descriptors that use one (LoST). ``camera`` is
+    the 3x3 pinhole intrinsics matrix when the source knows it (verification then uses it).
     """
 
     index: int
@@ -23,6 +24,7 @@ class Frame:
     name: str = ""
     timestamp: float | None = None
     labels: np.ndarray | None = None
+    camera: np.ndarray | None = None
 
 
 @dataclass

@@ -1,14 +1,35 @@
-"""Geometric verification of a loop candidate: ratio-test matches and a RANSAC fundamental matrix."""
+"""Geometric verification of a loop candidate: matched keypoints and a RANSAC epipolar model.
+
+Two models:
+
+- ``essential`` (the default): a MAGSAC essential matrix on calibrated points, and only the
+  inliers that triangulate in front of both cameras count. With five degrees of freedom instead
+  of the fundamental matrix's seven, and the cheirality test on top, a wrong place fits far
+  fewer chance matches (on the real indoor set the most inliers a wrong pair gets drop from 30
+  to 21 while true pairs keep theirs). The intrinsics are the source's when it knows them
+  (KITTI ``calib.txt``, the synthetic world), else a prior pinhole camera: focal length the
+  larger image side (a 53 degree field of view), principal point at the centre. The count is
+  insensitive to that prior: focal lengths from 0.6 to 1.6 times it gave the same separation.
+- ``fundamental``: HTMap's MAGSAC fundamental matrix, no intrinsics.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from .types import Features, Matcher
 
-MIN_MATCHES = 8  # the fundamental matrix needs eight correspondences
+Geometry = Literal["essential", "fundamental"]
+
+MIN_MATCHES = 8  # the fundamental matrix needs eight correspondences (the essential one five)
+# An inlier lies within this fraction of the image diagonal of its epipolar line: a fixed pixel
+# count is strict on a large image and lets chance matches pass on a small one (3 px is 1.5% of a
+# 160x120 image's diagonal). 0.3% separated true from wrong pairs best on the real indoor set at
+# both 512x384 and 160x120.
+THRESHOLD_OF_DIAGONAL = 0.003
 
 
 @dataclass
@@ -16,27 +37,57 @@ class Verification:
     inliers: int
     query_points: np.ndarray
     match_points: np.ndarray
-    fundamental: np.ndarray | None
+    model: np.ndarray | None  # the 3x3 fundamental or essential matrix
+
+
+def epipolar_threshold(configured: float | None, image_shape: tuple[int, ...]) -> float:
+    """The RANSAC inlier distance in pixels: as configured, else a fixed fraction of the image diagonal."""
+    if configured is not None:
+        return float(configured)
+    h, w = image_shape[:2]
+    return THRESHOLD_OF_DIAGONAL * float(np.hypot(w, h))
+
+
+def prior_camera(image_shape: tuple[int, ...]) -> np.ndarray:
+    """Intrinsics to assume for an image of this size when the source gives none."""
+    h, w = image_shape[:2]
+    f = float(max(w, h))
+    return np.array([[f, 0.0, w / 2.0], [0.0, f, h / 2.0], [0.0, 0.0, 1.0]])
 
 
 def _empty() -> Verification:
     return Verification(0, np.zeros((0, 2), np.float32), np.zeros((0, 2), np.float32), None)
 
 
+def _normalised(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    return ((points - K[:2, 2]) / np.array([K[0, 0], K[1, 1]])).astype(np.float64)
+
+
 def verify_epipolar(query: Features, match: Features, matcher: Matcher, ratio: float,
-                    threshold: float = 3.0, seed: int = 0) -> Verification:
-    """Match two images and count the inliers of a MAGSAC fundamental matrix (seeded, so repeatable)."""
+                    threshold: float = 3.0, seed: int = 0, geometry: Geometry = "fundamental",
+                    cameras: tuple[np.ndarray, np.ndarray] | None = None,
+                    min_matches: int | None = None) -> Verification:
+    """Match two images and count the inliers of a seeded (so repeatable) MAGSAC epipolar model.
+
+    ``threshold`` is in the query image's pixels; ``cameras`` are the (query, match) intrinsics
+    the ``essential`` model needs. With fewer than ``min_matches`` matches no model is fitted
+    (no inliers): a caller that needs that many inliers saves the RANSAC.
+    """
     import cv2
 
     if len(query) < MIN_MATCHES or len(match) < MIN_MATCHES:
         return _empty()
     pairs = matcher.match(query.descriptors, match.descriptors, ratio)
-    if len(pairs) < MIN_MATCHES:
+    if len(pairs) < max(MIN_MATCHES, min_matches or 0):
         return _empty()
     p1 = query.points[pairs[:, 0]].astype(np.float32)
     p2 = match.points[pairs[:, 1]].astype(np.float32)
     cv2.setRNGSeed(int(seed) & 0x7FFFFFFF)
     try:
+        if geometry == "essential":
+            if cameras is None:
+                raise ValueError("the essential model needs the cameras' intrinsics")
+            return _essential(p1, p2, cameras, threshold)
         F, mask = cv2.findFundamentalMat(p1, p2, cv2.USAC_MAGSAC, threshold, 0.999, 2000)
     except cv2.error:  # degenerate correspondences (e.g. all on a line): no model, no loop
         return _empty()
@@ -44,3 +95,18 @@ def verify_epipolar(query: Features, match: Features, matcher: Matcher, ratio: f
         return _empty()
     keep = mask.ravel().astype(bool)
     return Verification(int(keep.sum()), p1[keep], p2[keep], F[:3])
+
+
+def _essential(p1: np.ndarray, p2: np.ndarray, cameras: tuple[np.ndarray, np.ndarray],
+               threshold: float) -> Verification:
+    import cv2
+
+    K1, K2 = cameras
+    n1, n2 = _normalised(p1, K1), _normalised(p2, K2)
+    focal = 0.5 * (K1[0, 0] + K1[1, 1])
+    E, mask = cv2.findEssentialMat(n1, n2, np.eye(3), cv2.USAC_MAGSAC, 0.999, threshold / focal)
+    if E is None or mask is None or E.shape != (3, 3):  # several stacked solutions: degenerate
+        return _empty()
+    _, _, _, front = cv2.recoverPose(E, n1, n2, np.eye(3), mask=mask.copy())
+    keep = front.ravel().astype(bool)
+    return Verification(int(keep.sum()), p1[keep], p2[keep], E)

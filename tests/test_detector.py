@@ -127,7 +127,9 @@ def test_nearest_image_proposals_compare_with_the_old_enough_members():
 
 def test_max_proposals_bounds_the_locations_searched():
     frames, positions = panorama_sequence()
-    capped = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=2))
+    # without temporal consistency: a tracked revisit's locations are searched on top of the proposals
+    capped = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=2,
+                                 t_inliers_weak="null"))
     results = [capped.process(img) for img in frames]
     assert len(capped.map) > 5
     assert max(len(r.candidate_locations) for r in results) <= 3  # two most similar, plus the active one
@@ -171,17 +173,30 @@ class NoiseDescriptor:
         return np.stack([self.describe(f) for f in frames])
 
 
-def test_following_the_belief_keeps_tracking_a_revisit_the_descriptor_does_not_propose():
+def revisit_loops_with_an_uninformative_descriptor(**detector) -> int:
+    """Loops found over the revisit when the global descriptor proposes one random location per frame."""
     frames, positions = panorama_sequence()
-    found = {}
-    for follow in (0, 5):
-        det = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=1,
-                                  follow_belief=follow), descriptor=NoiseDescriptor())
-        loops = {r.index: r.loop.match for r in (det.process(img) for img in frames) if r.loop}
-        assert all(is_true_loop(positions, q, m) for q, m in loops.items())
-        found[follow] = len(loops)
-    revisits = len(frames) - 40
-    assert found[5] >= 0.8 * revisits and found[5] >= 2 * found[0], found
+    det = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=1, **detector),
+                       descriptor=NoiseDescriptor())
+    loops = {r.index: r.loop.match for r in (det.process(img) for img in frames) if r.loop}
+    assert all(is_true_loop(positions, q, m) for q, m in loops.items())
+    return len(loops)
+
+
+REVISITS = 20  # panorama_sequence(): 40 frames out, 20 back
+
+
+def test_following_the_belief_keeps_tracking_a_revisit_the_descriptor_does_not_propose():
+    alone = revisit_loops_with_an_uninformative_descriptor(t_inliers_weak="null")
+    followed = revisit_loops_with_an_uninformative_descriptor(t_inliers_weak="null", follow_belief=5)
+    assert followed >= 0.8 * REVISITS and followed >= 2 * alone, (alone, followed)
+
+
+def test_a_verified_revisit_is_searched_where_it_goes_on():
+    """After a loop, the locations just after its match are searched next frame (consistency's window)."""
+    alone = revisit_loops_with_an_uninformative_descriptor(t_inliers_weak="null")
+    tracked = revisit_loops_with_an_uninformative_descriptor()
+    assert tracked >= 0.8 * REVISITS and tracked >= 2 * alone, (alone, tracked)
 
 
 class BrokenDescriptor:

@@ -61,7 +61,20 @@ def test_bruteforce_matcher_finds_the_pairs_opencv_finds():
     rng = np.random.default_rng(3)
     train = random_descriptors(300)
     query = np.vstack([flip_bits(train[rng.choice(300, 150, replace=False)], 30), random_descriptors(100)])
-    pairs = plugins.create("matcher", "bruteforce").match(query, train, ratio=0.8)
+    pairs = plugins.create("matcher", "bruteforce", mutual=False).match(query, train, ratio=0.8)
     knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(query, train, k=2)
     expected = [(m.queryIdx, m.trainIdx) for m, n in knn if m.distance < 0.8 * n.distance]
     assert len(expected) > 100 and sorted(map(tuple, pairs.tolist())) == sorted(expected)
+
+
+def test_mutual_matching_drops_one_to_many_pairs():
+    """A repeated corner: several query descriptors whose nearest train descriptor is the same one
+    keep only the pair that is nearest both ways; distinct corners keep their pairs."""
+    train = random_descriptors(200)
+    repeated = np.vstack([flip_bits(train[:1], b) for b in (2, 20, 30)])  # three copies of corner 0
+    query = np.vstack([repeated, flip_bits(train[1:60], 3)])
+    plain = plugins.create("matcher", "bruteforce", mutual=False).match(query, train, ratio=0.95)
+    mutual = plugins.create("matcher", "bruteforce").match(query, train, ratio=0.95)
+    assert sum(1 for q, t in plain.tolist() if t == 0) == 3
+    assert [q for q, t in mutual.tolist() if t == 0] == [0]  # the closest copy, 2 bits away
+    assert {(q, t) for q, t in mutual.tolist() if t != 0} == {(q, t) for q, t in plain.tolist() if t != 0}

@@ -141,7 +141,7 @@ def test_postings_score_equals_tf_idf_over_all_pairs():
     votes = rng.integers(0, p.words, 40)
     df = np.array([sum(w in h for h in holdings) for w in range(p.words)])
     counts = np.bincount(votes, minlength=p.words)
-    idf = np.log(len(holdings) / np.maximum(df, 1))
+    idf = np.log((1 + len(holdings)) / np.maximum(df, 1))  # smoothed: a word every image holds still counts
     expected = np.array([sum(counts[w] * idf[w] for w in h) for h in holdings])
     assert np.allclose(p.score(votes), expected)
 

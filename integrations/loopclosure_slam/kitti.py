@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from loopclosure.datasets.kitti import numbers as _numbers, read_kitti_calib
 from loopclosure.errors import InputError
 from loopclosure.io import read_image
 
@@ -60,25 +61,10 @@ class KittiSequence:
         return data.reshape(-1, 4)[:, :3].astype(np.float64)
 
 
-def _numbers(line: str, path: Path, key: str, count: int) -> np.ndarray:
-    try:
-        values = np.array(line.split(), dtype=np.float64)
-    except ValueError as exc:
-        raise InputError(f"{path}: key {key} is not numeric") from exc
-    if values.size != count:
-        raise InputError(f"{path}: key {key} has {values.size} numbers, expected {count}")
-    return values
-
-
 def read_calib(path: Path) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise InputError(f"{path}: calib.txt not found (needs the camera matrix P0/P2 and Tr)")
-    out = {}
-    for line in path.read_text().splitlines():
-        key, sep, rest = line.partition(":")
-        if sep and rest.strip():
-            out[key.strip()] = _numbers(rest, path, key.strip(), 12).reshape(3, 4)
-    return out
+    return read_kitti_calib(path)
 
 
 def read_poses(path: Path) -> np.ndarray:

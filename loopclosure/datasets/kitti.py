@@ -29,6 +29,7 @@ class KittiSequence:
         self.name = f"kitti-{self.root.name}"
         self.fps = fps / step
         self.times = _read_times(self.root / "times.txt")
+        self.camera = camera_matrix(self.root / "calib.txt", folder.name)
         self.poses_file = Path(poses) if poses else next(
             (p for p in (self.root / "poses.txt", self.root.parent.parent / "poses" / f"{self.root.name}.txt")
              if p.is_file()), None)
@@ -45,7 +46,7 @@ class KittiSequence:
         path = self.paths[i]
         n = self.frame_number(i)
         t = float(self.times[n]) if self.times is not None and n < len(self.times) else None
-        return Frame(index=i, image=read_image(path), name=path.name, timestamp=t)
+        return Frame(index=i, image=read_image(path), name=path.name, timestamp=t, camera=self.camera)
 
     def ground_truth(self, distance: float = 5.0, angle: float | None = None, exclude: int = 100):
         """Loops from the poses: closer than ``distance`` m, views within ``angle`` degrees,
@@ -60,6 +61,36 @@ class KittiSequence:
             raise InputError(f"{self.poses_file}: {len(positions)} poses, but the images reach frame {rows.max()}")
         return ground_truth_from_poses(positions[rows], None if forward is None else forward[rows],
                                        distance, angle, exclude, source=str(self.poses_file))
+
+
+def numbers(line: str, path: Path, key: str, count: int) -> np.ndarray:
+    """The ``count`` numbers of one line of a KITTI text file, or an ``InputError`` naming the file and key."""
+    try:
+        values = np.array(line.split(), dtype=np.float64)
+    except ValueError as exc:
+        raise InputError(f"{path}: key {key} is not numeric") from exc
+    if values.size != count:
+        raise InputError(f"{path}: key {key} has {values.size} numbers, expected {count}")
+    return values
+
+
+def read_kitti_calib(path: Path) -> dict[str, np.ndarray]:
+    """Every ``KEY: 12 numbers`` line of a KITTI ``calib.txt`` as a 3x4 matrix."""
+    out = {}
+    for line in Path(path).read_text().splitlines():
+        key, sep, rest = line.partition(":")
+        if sep and rest.strip():
+            out[key.strip()] = numbers(rest, path, key.strip(), 12).reshape(3, 4)
+    return out
+
+
+def camera_matrix(calib: Path, image_folder: str) -> np.ndarray | None:
+    """The 3x3 intrinsics of ``image_0`` (P0) or ``image_2`` (P2) from ``calib.txt``; None without the file or key."""
+    if not calib.is_file():
+        return None
+    key = "P" + image_folder.rsplit("_", 1)[-1]
+    P = read_kitti_calib(calib).get(key)
+    return None if P is None else P[:, :3].copy()
 
 
 def _read_times(path: Path) -> np.ndarray | None:

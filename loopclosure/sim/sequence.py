@@ -148,4 +148,4 @@ class SimSequence:
         i = i % len(self)
         im = self.image(i)
         return Frame(index=i, image=im.gray, name=f"{i:06d}.png", timestamp=float(self.trajectory.t[i]),
-                     labels=im.labels)
+                     labels=im.labels, camera=self.camera.K)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..datasets.kitti import camera_matrix
 from ..errors import InputError
 from ..io import read_image
 from ..types import Frame
@@ -33,6 +34,7 @@ class WrittenSequence:
         self.seq_dir = sequence_dir(self.root)
         self.config = SimConfig.from_dict(self.meta["config"])
         self.times = np.loadtxt(self.seq_dir / "times.txt", ndmin=1)
+        self.camera = camera_matrix(self.seq_dir / "calib.txt", "image_0")
         self.name = f"sim-seed{self.config.seed}"
         self.fps = float(self.meta["fps"])
 
@@ -52,7 +54,7 @@ class WrittenSequence:
         labels_path = self.seq_dir / "labels" / name
         labels = read_image(labels_path) if labels_path.is_file() else None
         return Frame(index=i, image=read_image(self.seq_dir / "image_0" / name), name=name,
-                     timestamp=float(self.times[i]), labels=labels)
+                     timestamp=float(self.times[i]), labels=labels, camera=self.camera)
 
 
 def open_sim(path: str, frames: int = 600, seed: int = 0, width: int = 640, height: int = 480,

@@ -1,4 +1,14 @@
-"""Binary local features from OpenCV: ORB, and FAST keypoints with BRIEF, LATCH, BEBLID or TEBLID."""
+"""Binary local features from OpenCV: ORB, and FAST keypoints with BRIEF, LATCH, BEBLID or TEBLID.
+
+Both adapt to the image, so one configuration serves a 160x120 webcam and a 1226x370 KITTI
+frame alike:
+
+- an image whose shorter side is below ``min_side`` is enlarged to it before detection (the
+  keypoints are returned in the original image's pixels): a 31-pixel patch on a 120-pixel image
+  leaves few describable corners, and the pyramid's upper levels none;
+- when the FAST threshold finds fewer than a quarter of ``n_keypoints`` (a dark, blurred or
+  weakly textured image), detection is repeated at ``min_fast_threshold`` (ORB-SLAM's fallback).
+"""
 
 from __future__ import annotations
 
@@ -15,32 +25,62 @@ def _empty() -> Features:
     return Features(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8))
 
 
-def _features(keypoints, descriptors) -> Features:
+def _features(keypoints, descriptors, scale: float = 1.0) -> Features:
     if descriptors is None or not keypoints:
         return _empty()
     points = np.array([kp.pt for kp in keypoints], dtype=np.float32).reshape(-1, 2)
+    if scale != 1.0:
+        points /= scale
     return Features(points, np.ascontiguousarray(descriptors, dtype=np.uint8))
 
 
+def _check_adaptation(n_keypoints: int, fast_threshold: int, min_fast_threshold: int | None,
+                      min_side: int) -> None:
+    if n_keypoints < 1:
+        raise ValueError("n_keypoints must be positive")
+    if min_fast_threshold is not None and not 1 <= min_fast_threshold <= fast_threshold:
+        raise ValueError("min_fast_threshold must be between 1 and fast_threshold (or None: no fallback)")
+    if min_side < 0:
+        raise ValueError("min_side must be >= 0 (0: never enlarge)")
+
+
+def working_image(gray: np.ndarray, min_side: int) -> tuple[np.ndarray, float]:
+    """The image features are detected on, and its scale: enlarged so its shorter side is ``min_side``."""
+    import cv2
+
+    short = min(gray.shape[:2])
+    if not min_side or short >= min_side:
+        return gray, 1.0
+    scale = min_side / short
+    return cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR), scale
+
+
 class ORB:
-    """OpenCV ORB: oriented FAST on an 8-level pyramid, rotated BRIEF (256 bits)."""
+    """OpenCV ORB: oriented FAST on an 8-level pyramid, rotated BRIEF (256 bits), adapted to the image."""
 
     name = "orb"
 
     def __init__(self, n_keypoints: int = 1000, scale_factor: float = 1.2, levels: int = 8,
-                 fast_threshold: int = 20) -> None:
+                 fast_threshold: int = 20, min_fast_threshold: int | None = 7, min_side: int = 240) -> None:
         import cv2
 
-        if n_keypoints < 1:
-            raise ValueError("n_keypoints must be positive")
+        _check_adaptation(n_keypoints, fast_threshold, min_fast_threshold, min_side)
+        self.n_keypoints = n_keypoints
+        self.min_side = min_side
         self._orb = cv2.ORB_create(nfeatures=n_keypoints, scaleFactor=scale_factor, nlevels=levels,
                                    fastThreshold=fast_threshold)
+        self._fallback = None if min_fast_threshold is None or min_fast_threshold == fast_threshold else \
+            cv2.ORB_create(nfeatures=n_keypoints, scaleFactor=scale_factor, nlevels=levels,
+                           fastThreshold=min_fast_threshold)
 
     def extract(self, gray: np.ndarray) -> Features:
         if min(gray.shape[:2]) < MIN_SIDE:
             return _empty()
-        keypoints, descriptors = self._orb.detectAndCompute(gray, None)
-        return _features(keypoints, descriptors)
+        image, scale = working_image(gray, self.min_side)
+        keypoints, descriptors = self._orb.detectAndCompute(image, None)
+        if self._fallback is not None and len(keypoints) < self.n_keypoints // 4:
+            keypoints, descriptors = self._fallback.detectAndCompute(image, None)
+        return _features(keypoints, descriptors, scale)
 
 
 def _descriptor_extractor(kind: str):
@@ -61,31 +101,38 @@ def _descriptor_extractor(kind: str):
 class FastBinary:
     """FAST corners (the strongest ``n_keypoints``) described by a 256-bit OpenCV-contrib descriptor."""
 
-    def __init__(self, descriptor: str, n_keypoints: int = 1000, fast_threshold: int = 20) -> None:
+    def __init__(self, descriptor: str, n_keypoints: int = 1000, fast_threshold: int = 20,
+                 min_fast_threshold: int | None = 7, min_side: int = 240) -> None:
         import cv2
 
-        if n_keypoints < 1:
-            raise ValueError("n_keypoints must be positive")
+        _check_adaptation(n_keypoints, fast_threshold, min_fast_threshold, min_side)
         self.name = f"fast-{descriptor}"
         self.n_keypoints = n_keypoints
+        self.min_side = min_side
         self._fast = cv2.FastFeatureDetector_create(threshold=fast_threshold, nonmaxSuppression=True)
+        self._fallback = None if min_fast_threshold is None or min_fast_threshold == fast_threshold else \
+            cv2.FastFeatureDetector_create(threshold=min_fast_threshold, nonmaxSuppression=True)
         self._extractor = _descriptor_extractor(descriptor)
 
     def extract(self, gray: np.ndarray) -> Features:
         if min(gray.shape[:2]) < MIN_SIDE:
             return _empty()
-        keypoints = self._fast.detect(gray, None)
+        image, scale = working_image(gray, self.min_side)
+        keypoints = self._fast.detect(image, None)
+        if self._fallback is not None and len(keypoints) < self.n_keypoints // 4:
+            keypoints = self._fallback.detect(image, None)
         if len(keypoints) > self.n_keypoints:
             keypoints = sorted(keypoints, key=lambda kp: -kp.response)[: self.n_keypoints]
         if not keypoints:
             return _features([], None)
-        keypoints, descriptors = self._extractor.compute(gray, keypoints)
-        return _features(keypoints, descriptors)
+        keypoints, descriptors = self._extractor.compute(image, keypoints)
+        return _features(keypoints, descriptors, scale)
 
 
 @hookimpl
 def register_features(register):
-    register("orb", ORB, "OpenCV ORB, 256-bit, 1000 keypoints by default (HTMap's count)")
+    register("orb", ORB, "OpenCV ORB, 256-bit, 1000 keypoints by default (HTMap's count), adapted to small "
+             "or weakly textured images")
     for kind in ("brief", "latch", "beblid", "teblid"):
         register(f"fast-{kind}", lambda _k=kind, **options: FastBinary(_k, **options),
                  f"FAST keypoints with OpenCV-contrib {kind.upper()} 256-bit descriptors")

@@ -71,9 +71,14 @@ class Postings:
         self.df.data[unique] += 1
 
     def score(self, voted_words: np.ndarray) -> np.ndarray:
-        """Score per local image: sum over the query's votes of the voted word's IDF, for every image holding it."""
+        """Score per local image: sum over the query's votes of the voted word's IDF, for every image holding it.
+
+        The IDF is smoothed, log((1 + n) / df) over the n local images: the plain log(n / df) is
+        zero for a word every image of the location holds, so a one-image location (common on a
+        sparse sequence) could never be a candidate and a two-image one only by its unstable words.
+        """
         words, votes = np.unique(voted_words, return_counts=True)
-        weight = votes * np.log(self.images / np.maximum(self.df.data[words], 1))
+        weight = votes * np.log((1 + self.images) / np.maximum(self.df.data[words], 1))
         scores = np.zeros(self.images, dtype=np.float64)
         pair = self.head.data[words]
         nxt = self.pair_next.data
