@@ -19,7 +19,10 @@ class _Section(BaseModel):
 class DetectorConfig(_Section):
     """Thresholds of the HTMap detector, with HTMap's defaults where it has them."""
 
-    t_nn: float | None = Field(None, gt=0, description="new-location distance threshold; None: the descriptor's default")
+    t_nn: float | Literal["auto", "descriptor"] = Field(
+        "auto", description="new-location distance threshold: a number; auto: measured on the sequence's first "
+        "100 images (the 10th percentile of distances between images 2 s apart, see loopclosure.continuity); "
+        "descriptor: the descriptor plugin's fixed default (HTMap)")
     t_llc: float = Field(0.65, ge=0, le=1, description="location proposal threshold on 1 - normalised distance")
     max_proposals: int | None = Field(
         None, ge=1, description="search at most this many of the proposed locations, the most similar (plus the "
@@ -48,14 +51,15 @@ class DetectorConfig(_Section):
         0, ge=0, description="also search the locations of the filter's most probable image and this many images "
         "after it, so a revisit being tracked survives a weak proposal; 0: HTMap")
     location_distance: Literal["descriptor", "nearest_image"] = Field(
-        "descriptor", description="what a frame is compared with to propose locations: descriptor: each "
+        "nearest_image", description="what a frame is compared with to propose locations: descriptor: each "
         "location's descriptor (HTMap); nearest_image: each location's nearest image old enough to be a candidate")
     filter_sigma: float = Field(1.0, gt=0, description="std of the Bayes filter's Gaussian diffusion, in images")
     verify_candidates: int = Field(1, ge=1, description="most probable images verified, best first, until one "
                                    "passes (HTMap verifies 1)")
-    geometry: Literal["essential", "fundamental"] = Field(
-        "essential", description="verification model: essential: a calibrated essential matrix, inliers in front "
-        "of both cameras (the source's intrinsics, else a prior camera); fundamental: HTMap's fundamental matrix")
+    geometry: Literal["auto", "essential", "fundamental"] = Field(
+        "auto", description="verification model: essential: a calibrated essential matrix, inliers in front of "
+        "both cameras (the source's intrinsics, else a prior camera); fundamental: HTMap's fundamental matrix; "
+        "auto: essential where the source gives the intrinsics of both images, else fundamental")
     ransac_threshold: float | None = Field(
         None, gt=0, description="epipolar distance (pixels) for a RANSAC inlier; None: 0.3% of the image "
         "diagonal (1.9 px at 512x384, 0.6 px at 160x120)")

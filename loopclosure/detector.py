@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import bisect
+import math
 import time
 from contextlib import contextmanager
 from typing import Callable, Iterator
@@ -13,6 +14,7 @@ from . import plugins
 from .bayes import BayesFilter, likelihood_from_scores
 from .config import Config
 from .consistency import LoopConsistency
+from .continuity import ThresholdCalibration, calibration_gap
 from .errors import PluginError
 from .io import to_gray, to_uint8
 from .locations import LocationMap
@@ -79,7 +81,9 @@ class LoopDetector:
         self.matcher: Matcher = matcher or plugins.create("matcher", c.matcher.name, **c.matcher.options)
         self._index_spec = plugins.get_spec("index", c.index.name)
         self.params = c.detector
-        self.t_nn = self.params.t_nn if self.params.t_nn is not None else float(self.descriptor.default_t_nn)
+        self.calibration = None
+        if self.params.t_nn == "auto":
+            self.calibration = ThresholdCalibration(self.descriptor.metric, calibration_gap(fps))
         self.recent_window = resolve_recent_window(self.params.recent_window, fps, sequence_length)
         self.map = LocationMap(self.descriptor.metric, self._new_index, self.params.location_update,
                                self.params.location_distance)
@@ -91,8 +95,7 @@ class LoopDetector:
         self.frame_ids: list[int] = []  # the caller's frame index of each mapped image
         self.image_features: list[Features] = []
         self.image_descriptors: list[np.ndarray] = []
-        # each mapped image's intrinsics, given or assumed (None in maps saved without them: the query's)
-        self.image_cameras: list[np.ndarray | None] = []
+        self.image_cameras: list[np.ndarray | None] = []  # each mapped image's intrinsics, None where unknown
         self._next_index = 0
         self.session_start = 0  # first image of the current session; earlier sessions are never "recent"
 
@@ -101,6 +104,17 @@ class LoopDetector:
 
     def __len__(self) -> int:
         return len(self.frame_ids)
+
+    @property
+    def t_nn(self) -> float:
+        """The new-location threshold in use: set, the descriptor's, or calibrated on the sequence (inf
+        while calibration has too few images: they all join the first location)."""
+        t = self.params.t_nn
+        if t == "descriptor":
+            return float(self.descriptor.default_t_nn)
+        if t == "auto":
+            return math.inf if self.calibration.value is None else self.calibration.value
+        return float(t)
 
     # --- the online API -------------------------------------------------------------------
 
@@ -218,16 +232,22 @@ class LoopDetector:
         ``t_inliers_weak`` when the recent frames agree (see ``consistency``)."""
         p = self.params
         threshold = epipolar_threshold(p.ransac_threshold, frame.image.shape)
-        camera = self._camera(frame)
+        # an unknown camera is assumed to be a prior one of the query image's size
+        prior = prior_camera(frame.image.shape)
+        camera = prior if frame.camera is None else np.asarray(frame.camera, dtype=np.float64)
         best: tuple[int, Verification] | None = None
         loop = None
         weakest = p.t_inliers if self.consistency is None else self.consistency.weak_inliers
         for rank, image in enumerate(candidates):
             # the first candidate's inliers are always counted (they are reported); a further one
             # with fewer matches than a loop needs inliers is not worth a RANSAC
+            other = self.image_cameras[image]
+            geometry = p.geometry
+            if geometry == "auto":
+                geometry = "essential" if frame.camera is not None and other is not None else "fundamental"
             v = verify_epipolar(feats, self.image_features[image], self.matcher, p.ratio, threshold,
-                                seed=p.seed * 1_000_003 + frame.index, geometry=p.geometry,
-                                cameras=(camera, camera if self.image_cameras[image] is None else self.image_cameras[image]),
+                                seed=p.seed * 1_000_003 + frame.index, geometry=geometry,
+                                cameras=(camera, prior if other is None else other),
                                 min_matches=weakest if rank else None)
             if best is None or v.inliers > best[1].inliers:
                 best = (image, v)
@@ -243,10 +263,6 @@ class LoopDetector:
         if self.consistency is not None:
             self.consistency.record(frame.index, best[0], best[1].inliers, loop is not None)
         return loop, best[0], best[1].inliers
-
-    @staticmethod
-    def _camera(frame: Frame) -> np.ndarray:
-        return prior_camera(frame.image.shape) if frame.camera is None else np.asarray(frame.camera, dtype=np.float64)
 
     def _eligible(self, frame_index: int) -> int:
         """How many of the mapped images (a prefix: they are in frame order) are old enough to be candidates."""
@@ -307,7 +323,9 @@ class LoopDetector:
         self.frame_ids.append(frame.index)
         self.image_features.append(feats)
         self.image_descriptors.append(g)
-        self.image_cameras.append(self._camera(frame))
+        self.image_cameras.append(None if frame.camera is None else np.asarray(frame.camera, dtype=np.float64))
+        if self.calibration is not None:
+            self.calibration.observe(g)
         self.filter.add_pose()
         self.active = target
         return target, opened

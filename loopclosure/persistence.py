@@ -10,7 +10,8 @@ member) holding a JSON manifest and the arrays below. Format version 1:
   ``feature_offsets`` (n+1,), ``feature_points`` (N, 2), ``feature_descriptors`` (N, bytes);
 - ``location_descriptors`` (L, dim), ``location_sums`` (L, dim), ``links`` (E, 2);
 - ``belief`` (n,), ``scalars`` = [active or -1, next frame index, session start];
-- optional (absent from older maps): ``image_cameras`` (n, 3, 3) each image's intrinsics, and
+- optional (absent from older maps): ``image_cameras`` (n, 3, 3) each image's intrinsics (NaN
+  where the source gave none), and
   the manifest's ``consistency``, the recent loop hypotheses as [frame, image, inliers, accepted].
 
 The per-location binary indexes are derived data: loading rebuilds them by adding every
@@ -174,6 +175,9 @@ def _restore(det, manifest: dict, a: dict[str, np.ndarray]) -> None:
         m._descriptors[loc_id] = loc.descriptor
     for x, y in a["links"].tolist():
         m.link(x, y)
+    if det.calibration is not None:  # replayed: the first mapped images are what it measured
+        for g in det.image_descriptors[:det.calibration.frames]:
+            det.calibration.observe(g)
     cameras = a.get("image_cameras")
     det.image_cameras = [None] * len(image_location) if cameras is None else [
         None if np.isnan(k).any() else k.copy() for k in cameras]

@@ -2,15 +2,16 @@
 
 Two models:
 
-- ``essential`` (the default): a MAGSAC essential matrix on calibrated points, and only the
-  inliers that triangulate in front of both cameras count. With five degrees of freedom instead
-  of the fundamental matrix's seven, and the cheirality test on top, a wrong place fits far
-  fewer chance matches (on the real indoor set the most inliers a wrong pair gets drop from 30
-  to 21 while true pairs keep theirs). The intrinsics are the source's when it knows them
-  (KITTI ``calib.txt``, the synthetic world), else a prior pinhole camera: focal length the
-  larger image side (a 53 degree field of view), principal point at the centre. The count is
-  insensitive to that prior: focal lengths from 0.6 to 1.6 times it gave the same separation.
-- ``fundamental``: HTMap's MAGSAC fundamental matrix, no intrinsics.
+- ``fundamental``: HTMap's MAGSAC fundamental matrix, for images whose intrinsics are unknown;
+- ``essential``: a MAGSAC essential matrix on calibrated points (the source's intrinsics: KITTI
+  ``calib.txt``, the synthetic world), five degrees of freedom instead of seven. Without
+  intrinsics a prior pinhole camera is assumed (focal length the larger image side, principal
+  point at the centre). A cheirality test (inliers in front of both cameras) is deliberately
+  not applied: at a revisit from nearly the same spot the baseline is too short for the sign of
+  a triangulated depth to mean anything, and it dropped 15-20% of the true inliers there.
+
+The detector's ``geometry: auto`` uses the essential matrix where both images' intrinsics are
+known and the fundamental matrix otherwise.
 """
 
 from __future__ import annotations
@@ -107,6 +108,5 @@ def _essential(p1: np.ndarray, p2: np.ndarray, cameras: tuple[np.ndarray, np.nda
     E, mask = cv2.findEssentialMat(n1, n2, np.eye(3), cv2.USAC_MAGSAC, 0.999, threshold / focal)
     if E is None or mask is None or E.shape != (3, 3):  # several stacked solutions: degenerate
         return _empty()
-    _, _, _, front = cv2.recoverPose(E, n1, n2, np.eye(3), mask=mask.copy())
-    keep = front.ravel().astype(bool)
+    keep = mask.ravel().astype(bool)
     return Verification(int(keep.sum()), p1[keep], p2[keep], E)

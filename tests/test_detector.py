@@ -176,7 +176,8 @@ class NoiseDescriptor:
 def revisit_loops_with_an_uninformative_descriptor(**detector) -> int:
     """Loops found over the revisit when the global descriptor proposes one random location per frame."""
     frames, positions = panorama_sequence()
-    det = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=1, **detector),
+    det = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=1,
+                              location_distance="descriptor", t_nn="descriptor", **detector),
                        descriptor=NoiseDescriptor())
     loops = {r.index: r.loop.match for r in (det.process(img) for img in frames) if r.loop}
     assert all(is_true_loop(positions, q, m) for q, m in loops.items())

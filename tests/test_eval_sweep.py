@@ -50,7 +50,8 @@ def test_param_syntax():
     with pytest.raises(ConfigError, match="not a detector key"):
         parse_param("tnn=1")
     with pytest.raises(ConfigError, match="only for t_nn"):
-        parse_param("t_llc=auto")
+        parse_param("t_llc=auto:3")
+    assert parse_param("t_nn=auto,descriptor,0.3") == ("t_nn", ["auto", "descriptor", 0.3])  # the detector's own
 
 
 def test_grid_points_and_ids():

@@ -62,11 +62,14 @@ def parse_param(text: str) -> tuple[str, list[Any] | AutoRange]:
         raise ConfigError(f"--param expects key=LIST or key=START:STOP:COUNT, got {text!r}")
     if key.split(".")[-1] not in DetectorConfig.model_fields and "." not in key:
         raise ConfigError(f"--param {key}: not a detector key ({', '.join(DetectorConfig.model_fields)})")
-    if raw.startswith("auto"):
+    if raw.startswith("auto:"):  # plain "auto" is a value: the detector's own calibrated t_nn
         _, _, count = raw.partition(":")
         if key != "t_nn":
-            raise ConfigError(f"--param {key}=auto: automatic bounds exist only for t_nn")
-        return key, AutoRange(int(count or 8))
+            raise ConfigError(f"--param {key}=auto:COUNT: automatic bounds exist only for t_nn")
+        try:
+            return key, AutoRange(int(count))
+        except ValueError:
+            raise ConfigError(f"--param {text!r}: auto:COUNT needs a whole number of values") from None
     if raw.count(":") == 2:
         try:
             start, stop, count = (float(x) for x in raw.split(":"))
