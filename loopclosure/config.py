@@ -21,8 +21,8 @@ class DetectorConfig(_Section):
 
     t_nn: float | Literal["auto", "descriptor"] = Field(
         "auto", description="new-location distance threshold: a number; auto: measured on the sequence's first "
-        "100 images (the 10th percentile of distances between images 2 s apart, see loopclosure.continuity); "
-        "descriptor: the descriptor plugin's fixed default (HTMap)")
+        "images so that locations hold about 20 s of frames (10 images without a frame rate), cut at the largest "
+        "changes of view (see loopclosure.continuity); descriptor: the descriptor plugin's fixed default (HTMap)")
     t_llc: float = Field(0.65, ge=0, le=1, description="location proposal threshold on 1 - normalised distance")
     max_proposals: int | None = Field(
         None, ge=1, description="search at most this many of the proposed locations, the most similar (plus the "
@@ -60,6 +60,9 @@ class DetectorConfig(_Section):
         "auto", description="verification model: essential: a calibrated essential matrix, inliers in front of "
         "both cameras (the source's intrinsics, else a prior camera); fundamental: HTMap's fundamental matrix; "
         "auto: essential where the source gives the intrinsics of both images, else fundamental")
+    verify_best_scored: bool = Field(
+        True, description="also verify the image this frame's own search scores highest, when the filter ranks "
+        "another first (HTMap: no)")
     ransac_threshold: float | None = Field(
         None, gt=0, description="epipolar distance (pixels) for a RANSAC inlier; None: 0.3% of the image "
         "diagonal (1.9 px at 512x384, 0.6 px at 160x120)")

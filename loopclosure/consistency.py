@@ -64,6 +64,10 @@ class LoopConsistency:
                     break
         return length, accepted
 
+    def accepts(self, frame: int, image: int, inliers: int, t_inliers: int) -> bool:
+        """Whether a match of ``frame`` with ``image`` is a loop: strong alone, weak when supported."""
+        return inliers >= t_inliers or (inliers >= self.weak_inliers and self.is_consistent(frame, image))
+
     def is_consistent(self, frame: int, image: int) -> bool:
         """Whether a weak match of ``frame`` with ``image`` is supported by the recent hypotheses."""
         length, accepted = self.chain(frame, image)

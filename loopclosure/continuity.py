@@ -1,17 +1,23 @@
 """The new-location threshold ``t_nn`` measured on the sequence's own frames.
 
-Each descriptor's distances live on their own scale, and that scale moves with the place: PHOG's
-distance between unrelated views is about 0.6 indoors (RTAB-Map) and 0.2 on the synthetic
-streets; NetVLAD's lies between 1.2 and 1.45 on RTAB-Map, where its fixed default (1.36) keeps
-the whole sequence in one location. A fixed ``t_nn`` therefore fragments one sequence and
-collapses another.
+Each descriptor's distances live on their own scale, and the scale moves with the place: PHOG's
+step between consecutive RTAB-Map images (a sparse indoor set) is about 0.4, between consecutive
+frames of a 5 Hz street drive about 0.02; NetVLAD's distances on RTAB-Map all lie between 1.2 and
+1.45, so its fixed default (1.36) keeps that sequence in one location. A fixed ``t_nn`` fragments
+one sequence and collapses another.
 
-The calibrated threshold is where different places begin: the 10th percentile of the distances
-between mapped images at least ``gap`` images apart (different places, apart from the few
-revisits), measured over the first ``frames`` images. It depends neither on how densely the
-sequence is sampled (consecutive-frame distances do) nor on the descriptor's units. Until enough
-pairs exist there is no threshold (every image joins the first location); after ``frames``
-images it is fixed, so a long run's locations do not change their meaning as it goes.
+HTMap opens a location when a frame is further than ``t_nn`` from the active location's running
+descriptor: the location breaks where the view changes abruptly. The calibrated threshold keeps
+that rule and chooses where the breaks fall: the distances from each early image to the running
+descriptor of the images before it are collected, and ``t_nn`` is the quantile that about one
+image in ``location_images`` exceeds. Locations then hold about that many images, cut at the
+largest changes of view, whatever the descriptor's units and the sampling density:
+``location_images`` is 20 s of frames at a known frame rate, else 10 images (a sequence without
+a frame rate is usually a sparse set of photographs).
+
+The distances are collected over the first ``frames`` images (at least three locations' worth).
+Until 20 are in there is no threshold (every image joins the first location); after ``frames``
+images the threshold is fixed, so a long run's locations keep one meaning.
 """
 
 from __future__ import annotations
@@ -21,27 +27,30 @@ import numpy as np
 from .distances import distance
 from .types import Metric
 
-PERCENTILE = 10.0
-MIN_PAIRS = 20
+LOCATION_SECONDS = 20.0  # as long as the recent window: a revisit can be found once a location has passed
+LOCATION_IMAGES_WITHOUT_RATE = 10
+MIN_STEPS = 20
 
 
-def calibration_gap(fps: float | None) -> int:
-    """Images apart that count as different places: 2 s of frames at a known rate, else 2 images
-    (a sequence without a rate is usually a sparse set of photographs)."""
-    return max(2, int(round(2.0 * fps))) if fps else 2
+def location_images(fps: float | None) -> int:
+    """How many images a calibrated location holds, about: 20 s of frames, or 10 images without a rate."""
+    return max(2, int(round(LOCATION_SECONDS * fps))) if fps else LOCATION_IMAGES_WITHOUT_RATE
 
 
 class ThresholdCalibration:
-    """Collects the distances between early images ``gap`` or more apart; ``value`` is the threshold."""
+    """Steps from each early image to the running descriptor before it; ``value`` is the threshold."""
 
-    def __init__(self, metric: Metric, gap: int, frames: int = 100) -> None:
-        if gap < 1 or frames < 2:
-            raise ValueError("gap must be >= 1 and frames >= 2")
+    def __init__(self, metric: Metric, location_images: int, frames: int | None = None) -> None:
+        if location_images < 2:
+            raise ValueError("location_images must be >= 2")
         self.metric = metric
-        self.gap = gap
-        self.frames = frames
-        self._seen: list[np.ndarray] = []
-        self._distances: list[np.ndarray] = []
+        self.location_images = location_images
+        self.frames = frames if frames is not None else max(100, 3 * location_images)
+        if self.frames < 2:
+            raise ValueError("frames must be >= 2")
+        self.quantile = 100.0 * (1.0 - 1.0 / location_images)
+        self._running: np.ndarray | None = None  # HTMap's pairwise running descriptor, never reset
+        self._steps: list[float] = []
         self.observed = 0
         self.value: float | None = None
 
@@ -53,14 +62,15 @@ class ThresholdCalibration:
         """Take the next mapped image's descriptor (ignored once calibration is done)."""
         if self.done:
             return
-        earlier = len(self._seen) - self.gap + 1  # images [0, earlier) are gap or more before this one
-        if earlier > 0:
-            self._distances.append(distance(self.metric, g, np.stack(self._seen[:earlier])))
-        self._seen.append(np.asarray(g, dtype=np.float64))
+        g = np.asarray(g, dtype=np.float64)
+        if self._running is None:
+            self._running = g.copy()
+        else:
+            self._steps.append(float(distance(self.metric, g, self._running[None, :])[0]))
+            self._running = 0.5 * (self._running + g)
         self.observed += 1
-        pairs = sum(d.size for d in self._distances)
-        if pairs >= MIN_PAIRS:
-            self.value = float(np.percentile(np.concatenate(self._distances), PERCENTILE))
+        if len(self._steps) >= MIN_STEPS:
+            self.value = float(np.percentile(self._steps, self.quantile))
         if self.done:
-            self._seen.clear()  # the threshold is fixed now; the descriptors are not needed
-            self._distances.clear()
+            self._steps.clear()  # the threshold is fixed now
+            self._running = None

@@ -14,7 +14,7 @@ from . import plugins
 from .bayes import BayesFilter, likelihood_from_scores
 from .config import Config
 from .consistency import LoopConsistency
-from .continuity import ThresholdCalibration, calibration_gap
+from .continuity import ThresholdCalibration, location_images
 from .errors import PluginError
 from .io import to_gray, to_uint8
 from .locations import LocationMap
@@ -83,7 +83,7 @@ class LoopDetector:
         self.params = c.detector
         self.calibration = None
         if self.params.t_nn == "auto":
-            self.calibration = ThresholdCalibration(self.descriptor.metric, calibration_gap(fps))
+            self.calibration = ThresholdCalibration(self.descriptor.metric, location_images(fps))
         self.recent_window = resolve_recent_window(self.params.recent_window, fps, sequence_length)
         self.map = LocationMap(self.descriptor.metric, self._new_index, self.params.location_update,
                                self.params.location_distance)
@@ -221,7 +221,7 @@ class LoopDetector:
         by_belief = sorted(scores, key=lambda i: -self.filter.belief[i])[: self.params.verify_candidates]
         by_score = sorted(scores, key=lambda i: -scores[i])
         chosen = list(by_belief)
-        if by_score and by_score[0] not in chosen:
+        if self.params.verify_best_scored and by_score and by_score[0] not in chosen:
             chosen.append(by_score[0])
         if expected is not None and not any(expected[0] <= c <= expected[1] for c in chosen):
             chosen += [c for c in by_score if expected[0] <= c <= expected[1]][:1]
@@ -251,9 +251,8 @@ class LoopDetector:
                                 min_matches=weakest if rank else None)
             if best is None or v.inliers > best[1].inliers:
                 best = (image, v)
-            strong = v.inliers >= p.t_inliers
-            if strong or (self.consistency is not None and v.inliers >= self.consistency.weak_inliers
-                          and self.consistency.is_consistent(frame.index, image)):
+            if (v.inliers >= p.t_inliers if self.consistency is None
+                    else self.consistency.accepts(frame.index, image, v.inliers, p.t_inliers)):
                 best = (image, v)
                 loop = LoopClosure(frame.index, self.frame_ids[image], v.inliers,
                                    float(self.filter.belief[image]), v.query_points, v.match_points)
