@@ -56,23 +56,31 @@ def check_images(*folders: Path) -> None:
 
 def build_config(config_file: Optional[Path], descriptor: Optional[str], features: Optional[str],
                  overrides: Optional[List[str]]):
-    """The run configuration: file, then --descriptor/--features, then --set key=value."""
-    from .config import load_config
+    """The run configuration: file, then --descriptor/--features, then --set key=value.
 
-    sets = list(overrides or [])
-    if descriptor:
-        sets.insert(0, f"descriptor.name={descriptor}")
-    if features:
-        sets.insert(0, f"features.name={features}")
-    return load_config(config_file, sets)
+    ``--descriptor``/``--features`` take ``NAME?key=value&...`` as ``sweep`` does, and replace the
+    file's choice of that plugin with its options (a file's options belong to its own plugin).
+    """
+    import yaml
+
+    from .config import load_config
+    from .evaluation.grid import descriptor_choice
+
+    chosen = []
+    for kind, spec in (("descriptor", descriptor), ("features", features)):
+        if spec:
+            choice = dict(zip(("name", "options"), descriptor_choice(spec)))
+            chosen.append(f"{kind}={yaml.safe_dump(choice, default_flow_style=True).strip()}")  # --set values are YAML
+    return load_config(config_file, chosen + list(overrides or []))
 
 
 @app.command()
 def run(
     source: str = typer.Argument(..., help="a folder of images (natural order) or NAME:PATH, e.g. kitti:seq/00"),
     out: Path = typer.Option(..., "--out", "-o", help="run folder to write"),
-    descriptor: Optional[str] = typer.Option(None, help="global descriptor plugin [default: phog]"),
-    features: Optional[str] = typer.Option(None, help="local features plugin [default: orb]"),
+    descriptor: Optional[str] = typer.Option(None, help="global descriptor plugin, options as NAME?k=v&k=v, e.g. "
+                                             "netvlad?weights=fit.npz [default: phog]"),
+    features: Optional[str] = typer.Option(None, help="local features plugin, options as NAME?k=v [default: orb]"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML/JSON configuration file, or a shipped preset: large-scale"),
     set_: Optional[List[str]] = typer.Option(None, "--set", help="override a key, e.g. --set t_nn=0.3"),
     flat: bool = typer.Option(False, "--flat", help="search every past image, without locations (a baseline)"),
@@ -87,8 +95,10 @@ def run(
     """Detect loop closures in an image sequence; write loops.txt, img2loc.txt and summary.json."""
     from .datasets import open_source
     from .errors import InputError
+    from .io import check_output_folder
     from .runner import MAP_FILE, run as run_sequence, write_run
 
+    check_output_folder(out)
     cfg = build_config(config, descriptor, features, (set_ or []) + (["flat=true"] if flat else []))
     check_plugins(cfg)
     frames = open_source(source)

@@ -33,12 +33,14 @@ def slam(
     from dataclasses import replace
 
     from loopclosure.cli import build_config, console, progress_bar
+    from loopclosure.io import check_output_folder
 
     from .constraints import RegistrationParams
     from .kitti import open_sequence
     from .odometry import KeyframePolicy
     from .pipeline import SlamParams, run_sequence
 
+    check_output_folder(out)
     if kernel not in KERNELS:
         raise ConfigError(f"--kernel {kernel!r} is not one of: {', '.join(KERNELS)}")
     if batch not in BATCH_METHODS:

@@ -61,10 +61,11 @@ def sweep_command(
 
     from ..cli import build_config, console, progress_bar
     from ..errors import ConfigError, LoopClosureError
-    from ..io import atomic_write_text
+    from ..io import atomic_write_text, check_output_folder
     from .grid import AutoRange, GridPoint, expand_grid, parse_param
     from .sweep import run_points, write_report
 
+    check_output_folder(out)
     if ray:
         from ..distributed.session import require_ray
 

@@ -36,9 +36,11 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Generate a synthetic drive: camera, labels, LiDAR, poses and ground-truth loops."""
         from ..cli import console, progress_bar
+        from ..io import check_output_folder
         from .sequence import SimConfig, SimSequence
         from .writer import write_sequence
 
+        check_output_folder(out)
         width, height = parse_size(size)
         seq = SimSequence(SimConfig(frames=frames, seed=seed, width=width, height=height, appearance_change=appearance))
         with progress_bar("generating") as bar:
@@ -57,8 +59,10 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Generate a small town, detect its loops and score them: writes summary.json and trajectory.png."""
         from ..cli import build_config, console, progress_bar
+        from ..io import check_output_folder
         from . import demo as demo_module
 
+        check_output_folder(out)
         width, height = parse_size(size)
         cfg = build_config(None, None, None, set_)
         n = frames or demo_module.DEMO_FRAMES
