@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import importlib
 import json
+import signal
 import sys
+import threading
+from contextlib import contextmanager
 from pathlib import Path
-from typing import List, Optional
+from typing import Iterator, List, Optional
 
 import typer
 
@@ -44,6 +47,29 @@ def check_plugins(config) -> None:
 
     for kind in ("descriptor", "features", "index", "matcher"):
         plugins.get_spec(kind, getattr(config, kind).name)
+
+
+@contextmanager
+def stop_on_ctrl_c(say) -> Iterator[threading.Event]:
+    """An event that the first Ctrl-C sets, so that a long loop can stop between two steps and keep its
+    work; a second Ctrl-C interrupts at once. ``say`` is the console that tells the user so."""
+    stop = threading.Event()
+
+    def on_sigint(signum, frame) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+        say.print("[yellow]stopping after this frame (Ctrl-C again to stop at once)")
+
+    try:
+        previous = signal.signal(signal.SIGINT, on_sigint)
+    except ValueError:  # not the main thread (an embedding application): Ctrl-C keeps its usual meaning
+        yield stop
+        return
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def check_images(*folders: Path) -> None:
@@ -93,10 +119,12 @@ def run(
     save_map: bool = typer.Option(False, "--save-map", help="write OUT/map.lcmap at the end"),
 ) -> None:
     """Detect loop closures in an image sequence; write loops.txt, img2loc.txt and summary.json."""
+    from rich.markup import escape
+
     from .datasets import open_source
     from .errors import InputError
     from .io import check_output_folder
-    from .runner import MAP_FILE, run as run_sequence, write_run
+    from .runner import MAP_FILE, RunInterrupted, run as run_sequence, write_run
 
     check_output_folder(out)
     cfg = build_config(config, descriptor, features, (set_ or []) + (["flat=true"] if flat else []))
@@ -106,25 +134,53 @@ def run(
         frames.fps = fps
     checkpoint = out / MAP_FILE if (checkpoint_every or resume or save_map) else None
     if resume and not (checkpoint and checkpoint.exists()):
-        console().print(f"no checkpoint in {out}: starting from the first frame")
+        console().print(f"no checkpoint in {out}: starting from the first frame", highlight=False, soft_wrap=True)
     if prior_map is not None and resume and checkpoint.exists():
         prior_map = None  # the checkpoint already holds the prior map and this session's progress
     if prior_map is not None and checkpoint is not None and prior_map.resolve() == checkpoint.resolve():
         raise InputError(f"--map {prior_map} is the file this run writes; copy it or choose another --out")
-    with progress_bar("detecting") as bar:
+    # where Ctrl-C keeps the state when no checkpoint was asked for (never over the map this run reads)
+    kept = out / MAP_FILE
+    if prior_map is not None and prior_map.resolve() == kept.resolve():
+        kept = None
+    with progress_bar("detecting") as bar, stop_on_ctrl_c(bar.console) as stop:
         task = bar.add_task("frames", total=len(frames), info="")
 
+        def on_start(first, total):
+            bar.update(task, completed=first)
+            if first:
+                bar.console.print(f"resuming from frame {first} of {total} ({checkpoint})", highlight=False,
+                                  soft_wrap=True)
+
         def on_frame(done, total, result):
-            info = f"loops {on_frame.loops}"
             on_frame.loops += bool(result.loop)
-            bar.update(task, completed=done, info=info)
+            bar.update(task, completed=done, info=f"loops {on_frame.loops}")
             if result.skipped:
-                console().print(f"[yellow]skipped frame {result.index}: {result.skipped}")
+                bar.console.print(f"[yellow]skipped frame {result.index}: {escape(result.skipped)}", soft_wrap=True)
 
         on_frame.loops = 0
-        result = run_sequence(frames, cfg, on_frame=on_frame, strict=strict, prior_map=prior_map,
-                              checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume)
+        try:
+            result = run_sequence(frames, cfg, on_frame=on_frame, strict=strict, prior_map=prior_map,
+                                  checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
+                                  stop=stop.is_set, stop_checkpoint=kept, on_start=on_start)
+        except RunInterrupted as stopped:
+            interrupted = stopped
+        else:
+            interrupted = None
+    if interrupted is not None:
+        if interrupted.saved is None:
+            console().print(f"interrupted before frame {interrupted.next_frame} of {interrupted.total}: nothing "
+                            f"was kept ({out} is unchanged)", highlight=False, soft_wrap=True)
+        else:
+            console().print(f"interrupted before frame {interrupted.next_frame} of {interrupted.total}: the state "
+                            f"after {interrupted.next_frame} frames is kept in {interrupted.saved}; run the same "
+                            f"command with --resume to continue from frame {interrupted.next_frame}",
+                            highlight=False, soft_wrap=True)
+        raise typer.Exit(130)
     summary = write_run(result, cfg, out, extra={"source": source})
+    if len(result.skipped) == len(result.frames) - result.session_start:  # not one frame was usable
+        raise InputError(f"{source}: none of its {len(result.skipped)} frames could be used "
+                         f"(first: {result.skipped[0]['reason']}); each is listed under skipped in {out / 'summary.json'}")
     console().print(
         f"{summary['frames']} frames, {summary['locations']} locations, {summary['loops']} loops, "
         f"{summary['per_frame_ms']['median']:.1f} ms/frame median -> {out}"

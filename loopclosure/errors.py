@@ -15,3 +15,11 @@ class PluginError(LoopClosureError):
 
 class InputError(LoopClosureError):
     """An input file or folder is missing, unreadable or not what it should be."""
+
+
+class UnreadableFileError(InputError):
+    """One file of a sequence cannot be read or decoded; ``path`` names it, so a skipped frame can."""
+
+    def __init__(self, message: str, path: str | None = None) -> None:  # path optional: exceptions are re-made from args
+        super().__init__(message)
+        self.path = path

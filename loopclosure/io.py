@@ -10,9 +10,11 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, UnreadableFileError
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp"}
+# A folder holding this file is still being written (or its writer was interrupted); the file says by what.
+INCOMPLETE_MARKER = ".loopclosure-incomplete"
 
 
 def natural_key(path: str | Path) -> list:
@@ -21,11 +23,38 @@ def natural_key(path: str | Path) -> list:
     return [int(tok) if tok.isdigit() else tok.lower() for tok in re.split(r"(\d+)", name)]
 
 
+def mark_incomplete(folder: Path, reason: str) -> None:
+    """Mark ``folder`` as being written until :func:`mark_complete`; ``reason`` is what readers are told."""
+    atomic_write_text(Path(folder) / INCOMPLETE_MARKER, reason.strip() + "\n")
+
+
+def mark_complete(folder: Path) -> None:
+    (Path(folder) / INCOMPLETE_MARKER).unlink(missing_ok=True)
+
+
+def check_complete(path: str | Path, levels: int = 3) -> None:
+    """An ``InputError`` when ``path`` or one of its ``levels`` parents is marked incomplete.
+
+    A generated sequence is read through its sub-folders (``OUT/sequences/00/image_0``), so the
+    mark at its root must stop every one of them.
+    """
+    path = Path(path)
+    for folder in [path, *list(path.parents)[:levels]]:
+        marker = folder / INCOMPLETE_MARKER
+        if marker.is_file():
+            try:
+                reason = " ".join(marker.read_text().split())
+            except OSError:
+                reason = "its writer did not finish"
+            raise InputError(f"{folder} is incomplete: {reason}")
+
+
 def list_images(folder: str | Path) -> list[Path]:
-    """The image files of a folder in natural order; an error when there are none."""
+    """The image files of a folder in natural order; an error when there are none or it is incomplete."""
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: no such folder")
+    check_complete(folder)
     files = sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()), key=natural_key)
     if not files:
         raise InputError(f"{folder}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
@@ -59,12 +88,12 @@ def read_image(path: str | Path) -> np.ndarray:
     try:
         data = np.fromfile(path, dtype=np.uint8)
     except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror})") from None
+        raise UnreadableFileError(f"{path}: cannot read ({exc.strerror})", str(path)) from None
     if data.size == 0:
-        raise InputError(f"{path}: empty file")
+        raise UnreadableFileError(f"{path}: empty file", str(path))
     image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if image is None or image.size == 0:
-        raise InputError(f"{path}: not a readable image")
+        raise UnreadableFileError(f"{path}: not a readable image", str(path))
     return to_uint8(image)
 
 

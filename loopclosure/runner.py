@@ -17,7 +17,19 @@ from .io import atomic_write_text, format_loops
 from .types import Frame, FrameResult, LoopClosure
 
 FrameCallback = Callable[[int, int, FrameResult], None]  # (done, total, result)
+StartCallback = Callable[[int, int], None]  # (first frame to process, total): > 0 when resumed
 MAP_FILE = "map.lcmap"
+# what `eval` and `analyze` derive from a run folder: stale, and removed, once the folder holds a new run
+DERIVED_FILES = ("eval.json", "analysis.json")
+DERIVED_FOLDER = "analysis"
+
+
+class RunInterrupted(Exception):
+    """``stop`` ended the run between two frames; the state before ``next_frame`` is in ``saved`` (or nowhere)."""
+
+    def __init__(self, next_frame: int, total: int, saved: Path | None) -> None:
+        super().__init__(f"interrupted before frame {next_frame} of {total}")
+        self.next_frame, self.total, self.saved = next_frame, total, saved
 
 
 @dataclass
@@ -89,7 +101,9 @@ def result_of(record: dict) -> FrameResult:
 
 def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCallback | None = None,
         strict: bool = False, prior_map: Path | None = None, checkpoint: Path | None = None,
-        checkpoint_every: int = 0, resume: bool = False, detector: LoopDetector | None = None) -> RunResult:
+        checkpoint_every: int = 0, resume: bool = False, detector: LoopDetector | None = None,
+        stop: Callable[[], bool] | None = None, stop_checkpoint: Path | None = None,
+        on_start: StartCallback | None = None) -> RunResult:
     """Run the detector over every frame of ``source``.
 
     Unreadable frames are skipped and recorded. With ``checkpoint``, the whole state is saved
@@ -98,6 +112,10 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
     ``source`` is then a new session whose frames are numbered after the map's and may close
     loops with any of its images. ``detector`` runs a detector built by the caller (e.g. with
     an oracle proposer) instead of one built from ``config``.
+
+    ``stop`` is asked before each frame (e.g. after Ctrl-C); when it says so, the state is saved
+    to ``checkpoint`` (or ``stop_checkpoint``), so that ``resume`` can go on from there, and
+    ``RunInterrupted`` says where. ``on_start(first, total)`` reports the first frame to process.
     """
     from .persistence import load_map, save_map
 
@@ -120,23 +138,32 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
     if len(records) < offset:  # a map saved without its run's records: pad so indices line up
         records += [record_of(FrameResult(i, None, skipped="earlier session"), "") for i in range(len(records), offset)]
 
-    def save(next_frame: int) -> None:
-        save_map(detector, checkpoint, records=records,
+    def save(next_frame: int, path: Path | None = checkpoint) -> None:
+        save_map(detector, path, records=records,
                  extra={"source_offset": offset, "next": next_frame, "frames": len(source)})
 
     t0 = time.perf_counter()
     total = len(source)
+    if on_start:
+        on_start(start, total)
     for i in range(start, total):
+        if stop is not None and stop():  # between frames, where the state is whole
+            kept = checkpoint or stop_checkpoint
+            if kept is not None:
+                save(i, kept)
+            raise RunInterrupted(i, total, kept)
         try:
             frame = source[i]
         except InputError as exc:
             if strict:
                 raise
             frame, result = None, FrameResult(index=offset + i, location=None, skipped=str(exc))
+            name = Path(exc.path).name if getattr(exc, "path", None) else ""
         else:
             frame.index = offset + i
             result = detector.process(frame)
-        records.append(record_of(result, frame.name if frame else ""))
+            name = frame.name
+        records.append(record_of(result, name))
         if on_frame:
             on_frame(i + 1, total, result)
         if checkpoint is not None and checkpoint_every and (i + 1) % checkpoint_every == 0 and i + 1 < total:
@@ -161,9 +188,18 @@ def _check_same_config(saved: dict, config: Config, path: Path) -> None:
 
 
 def write_run(result: RunResult, config: Config, out: Path, extra: dict | None = None) -> dict:
-    """Write loops.txt, img2loc.txt, frames.jsonl, summary.json and config.yaml into ``out``."""
+    """Write loops.txt, img2loc.txt, frames.jsonl, summary.json and config.yaml into ``out``.
+
+    A previous run's evaluation and analysis in ``out`` are removed first: they describe other loops.
+    """
+    import shutil
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    for name in DERIVED_FILES:
+        (out / name).unlink(missing_ok=True)
+    if (out / DERIVED_FOLDER).is_dir():
+        shutil.rmtree(out / DERIVED_FOLDER)
     write_config(config, out / "config.yaml")
     atomic_write_text(out / "loops.txt", format_loops(result.loops()))
     atomic_write_text(out / "img2loc.txt", "".join(

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from loopclosure.errors import InputError
-from loopclosure.io import read_image
+from loopclosure.io import check_complete, read_image
 
 from .geometry import make_pose, orthonormalize
 
@@ -108,6 +108,7 @@ def open_sequence(root: str | Path) -> KittiSequence:
     if not root.is_dir():
         raise InputError(f"{root}: sequence folder not found")
     root = _single_sequence(root)
+    check_complete(root)
     velodyne = root / "velodyne"
     scans = sorted(velodyne.glob("*.bin"))
     if not scans:

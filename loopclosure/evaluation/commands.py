@@ -21,6 +21,8 @@ def eval_command(
     gt: str = typer.Option(..., "--gt", help="ground truth: .mat/.csv/.bmp/.txt file, poses:FILE?..., NAME:PATH?..."),
     margin: int = typer.Option(10, "--margin", "-m", help="frames of tolerance around a match (50 for St Lucia)"),
     htmap_window: bool = typer.Option(False, help="PR.m's window, one frame wider above the match"),
+    prefix: bool = typer.Option(False, "--prefix", help="score a run over the first N frames of a sequence against "
+                                "the first N images of its longer ground truth (otherwise a length mismatch is an error)"),
 ) -> None:
     """Score a run against a ground truth; print and write RUN_DIR/eval.json."""
     from ..cli import console
@@ -31,13 +33,31 @@ def eval_command(
     record = read_run(run_dir)
     with console().status("loading ground truth"):
         truth = load_ground_truth(gt)
-    result = evaluate_run(record, truth, margin, htmap_window)
-    result["settings"] = {"gt": gt, "margin": margin, "htmap_window": htmap_window}
-    atomic_write_text(Path(run_dir) / "eval.json", json.dumps(result, indent=2) + "\n")
+    result = evaluate_run(record, truth, margin, htmap_window, prefix=prefix)
+    if result["ground_truth_prefix"]:
+        console().print(f"[yellow]warning:[/yellow] scoring the run's {record.n} frames against the first "
+                        f"{record.n} of the ground truth's {truth.n} images (--prefix)", highlight=False, soft_wrap=True)
+    result["settings"] = {"gt": gt, "margin": margin, "htmap_window": htmap_window, "prefix": prefix}
+    target = Path(run_dir) / "eval.json"
+    previous = _previous_settings(target)
+    if previous is not None:  # say what is replaced: an earlier score against another ground truth is lost
+        console().print(f"replacing {target} (it scored {previous})", markup=False, highlight=False, soft_wrap=True)
+    atomic_write_text(target, json.dumps(result, indent=2) + "\n")
     shown = {k: v for k, v in result.items() if k not in ("pr_curve", "runtime", "settings")}
     if "runtime" in result:
         shown["per_frame_mean_ms"] = result["runtime"]["per_frame_mean_ms"]
     typer.echo(json.dumps(shown, indent=2))
+
+
+def _previous_settings(eval_file: Path) -> str | None:
+    """The ground truth and margin an existing eval.json was scored with, in words; None when there is none."""
+    if not eval_file.is_file():
+        return None
+    try:
+        settings = json.loads(eval_file.read_text()).get("settings") or {}
+    except (OSError, ValueError, AttributeError):
+        return "unreadable"
+    return f"--gt {settings.get('gt', '?')} --margin {settings.get('margin', '?')}"
 
 
 def sweep_command(
@@ -60,7 +80,7 @@ def sweep_command(
     import yaml
 
     from ..cli import build_config, console, progress_bar
-    from ..errors import ConfigError, LoopClosureError
+    from ..errors import ConfigError, InputError, LoopClosureError
     from ..io import atomic_write_text, check_output_folder
     from .grid import AutoRange, GridPoint, expand_grid, parse_param
     from .sweep import run_points, write_report
@@ -73,8 +93,12 @@ def sweep_command(
     base = json.loads(build_config(config, None, None, set_).model_dump_json())
     from ..datasets import open_source
     from .groundtruth import load_ground_truth
+    from .runs import length_mismatch
 
-    open_source(source), load_ground_truth(gt)  # a bad source or ground truth is one line, before any run
+    # a bad source or ground truth, or one that is not the other's, is one line before any run
+    problem = length_mismatch(len(open_source(source)), load_ground_truth(gt), source)
+    if problem:
+        raise InputError(problem)
     params = dict(parse_param(p) for p in (param or []))
     lo, _, hi = locations.partition(":")
     try:

@@ -69,6 +69,10 @@ class GroundTruth:
         m = self.matrix
         return m.indices[m.indptr[i]:m.indptr[i + 1]].astype(np.int64)
 
+    def first(self, n: int) -> "GroundTruth":
+        """The ground truth of the first ``n`` images only (loops close with earlier images, so it is exact)."""
+        return GroundTruth(self.matrix[:n, :n].tocsr(), f"{self.source} (first {n} of {self.n} images)")
+
     def has_loop(self, i: int) -> bool:
         return i < self.n and self.matrix.indptr[i + 1] > self.matrix.indptr[i]
 

@@ -62,12 +62,36 @@ def read_run(run_dir: str | Path) -> RunRecord:
     return record
 
 
-def evaluate_run(record: RunRecord, gt: GroundTruth, margin: int = 10, htmap_window: bool = False) -> dict:
+def length_mismatch(frames: int, gt: GroundTruth, run: str) -> str | None:
+    """What is wrong when a run and its ground truth cover different numbers of images; None when they agree.
+
+    A ground truth of another length is nearly always another sequence's (or another ``step``'s):
+    scored anyway, its loops fall on the wrong images and precision looks like 0.
+    """
+    if frames == gt.n:
+        return None
+    return f"{run} has {frames} frames but the ground truth {gt.source or '(unnamed)'} has {gt.n} images"
+
+
+def evaluate_run(record: RunRecord, gt: GroundTruth, margin: int = 10, htmap_window: bool = False,
+                 prefix: bool = False) -> dict:
     """Precision/recall (and TP/FP/TN/FN) of the run's loops; and, when the run recorded them, recall at
-    100% precision over t_inliers, FPLC, locations searched per frame and runtime per stage."""
+    100% precision over t_inliers, FPLC, locations searched per frame and runtime per stage.
+
+    The ground truth must cover exactly the run's frames; with ``prefix`` a longer one is cut to the
+    run's length, for a run over the first frames of a sequence (the result says so).
+    """
+    problem = length_mismatch(record.n, gt, str(record.root))
+    if problem and prefix and gt.n > record.n:
+        gt = gt.first(record.n)
+    elif problem:
+        hint = (f"; if the run covers the first {record.n} images of that sequence, score them with --prefix"
+                if gt.n > record.n else "")
+        raise InputError(problem + hint)
     loops = record.loops + [[] for _ in range(max(0, record.n - len(record.loops)))]
     counts = evaluate_loops(loops, gt, margin, htmap_window)
     out: dict = {"run": str(record.root), "ground_truth": gt.source, "margin": margin, "queries": len(loops),
+                 "ground_truth_prefix": bool(problem),
                  "ground_truth_images": gt.n, "ground_truth_queries_with_loops": gt.queries_with_loops(),
                  **counts.as_dict()}
     if record.frames is not None:

@@ -43,10 +43,15 @@ def register(app: typer.Typer) -> None:
         check_output_folder(out)
         width, height = parse_size(size)
         seq = SimSequence(SimConfig(frames=frames, seed=seed, width=width, height=height, appearance_change=appearance))
-        with progress_bar("generating") as bar:
-            task = bar.add_task("frames", total=frames, info="")
-            root = write_sequence(seq, out, color=color, lidar=lidar, workers=workers,
-                                  on_progress=lambda done, total: bar.update(task, completed=done))
+        try:
+            with progress_bar("generating") as bar:
+                task = bar.add_task("frames", total=frames, info="")
+                root = write_sequence(seq, out, color=color, lidar=lidar, workers=workers,
+                                      on_progress=lambda done, total: bar.update(task, completed=done))
+        except KeyboardInterrupt:
+            console().print(f"{out} is incomplete and marked so (no loader reads it); run the same command again "
+                            "to write it whole (the same seed gives the same bytes)", highlight=False, soft_wrap=True)
+            raise
         console().print(f"{frames} frames -> {root} (ground truth in {Path(out) / 'groundtruth'})")
 
     @app.command()

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..io import read_image
+from ..io import check_complete, read_image
 from ..types import Frame
 from .sequence import SimConfig, SimSequence
 from .writer import sequence_dir
@@ -23,6 +23,7 @@ class WrittenSequence:
 
     def __init__(self, path: str | Path) -> None:
         self.root = Path(path)
+        check_complete(self.root)  # world.json may be an earlier run's while a new one is written
         meta_path = self.root / "world.json"
         if not meta_path.is_file():
             raise InputError(f"{self.root}: not a generated sequence (no world.json; write one with loopclosure sim)")

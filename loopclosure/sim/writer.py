@@ -8,7 +8,9 @@
     OUT/groundtruth/loops.txt (HTMap sparse) and loops.csv (img,index,loops)
     OUT/world.json                         the configuration that regenerates every byte; written last
 
-Frame files are written to a temporary name and renamed, so none is ever half-written.
+Frame files are written to a temporary name and renamed, so none is ever half-written. While the
+sequence is written, ``OUT/.loopclosure-incomplete`` marks it: every loader refuses a marked folder
+(``io.check_complete``), so an interrupted ``sim`` is never read as a shorter sequence.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..io import atomic_write_text
+from ..io import atomic_write_text, mark_complete, mark_incomplete
 from . import groundtruth as gt
 from .sequence import SimConfig, SimSequence
 from .textures import LABEL_NAMES
@@ -98,6 +100,8 @@ def write_sequence(seq: SimSequence, out: Path, color: bool = True, lidar: bool 
     """Write every frame of ``seq`` under ``out``; returns the KITTI sequence folder."""
     out = Path(out)
     root = sequence_dir(out)
+    mark_incomplete(out, "`loopclosure sim` did not finish writing it (interrupted?); run the same "
+                         f"`loopclosure sim --out {out}` command again")
     for sub in ["image_0", "labels"] + (["image_2"] if color else []) + (["velodyne"] if lidar else []):
         (root / sub).mkdir(parents=True, exist_ok=True)
     n = len(seq)
@@ -133,4 +137,5 @@ def write_sequence(seq: SimSequence, out: Path, color: bool = True, lidar: bool 
     meta = {"config": seq.config.as_dict(), "world": seq.world.describe(), "labels": LABEL_NAMES,
             "ground_truth": gt.criterion_record(criterion), "frames": n, "fps": seq.fps, "color": color, "lidar": lidar}
     atomic_write_text(out / "world.json", json.dumps(meta, indent=2) + "\n")
+    mark_complete(out)
     return root
