@@ -7,13 +7,14 @@ import json
 import signal
 import sys
 import threading
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, List, Optional
 
 import typer
 
-from .errors import LoopClosureError
+from .errors import LoopClosureError, LoopClosureWarning
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Hierarchical visual loop closure (HTMap) with pluggable global descriptors.")
@@ -213,8 +214,24 @@ def _register_commands() -> None:
     plugins.register_commands(app)
 
 
+def one_line_warnings(fallback):
+    """A ``warnings.showwarning`` that prints the package's own warnings as one line, like its errors,
+    and hands every other warning to ``fallback``."""
+    def show(message, category, filename, lineno, file=None, line=None) -> None:
+        if not issubclass(category, LoopClosureWarning):
+            fallback(message, category, filename, lineno, file, line)
+            return
+        from rich.markup import escape
+
+        console().print(f"[yellow]warning:[/yellow] {escape(str(message))}", highlight=False, soft_wrap=True)
+
+    return show
+
+
 def main(argv: Optional[List[str]] = None) -> None:
     """Entry point: user errors are one line on stderr and exit status 1, never a traceback."""
+    shown_by = warnings.showwarning
+    warnings.showwarning = one_line_warnings(shown_by)
     try:
         _register_commands()
         app(args=argv, prog_name="loopclosure")
@@ -226,3 +243,5 @@ def main(argv: Optional[List[str]] = None) -> None:
     except KeyboardInterrupt:
         console().print("[red]interrupted")
         sys.exit(130)
+    finally:
+        warnings.showwarning = shown_by  # main() called from Python (tests, notebooks) leaves it as it was

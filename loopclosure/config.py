@@ -29,8 +29,9 @@ class DetectorConfig(_Section):
     max_location_images: int = Field(500, ge=1, description="a location holding this many images is full")
     recent_window: int | None = Field(
         None, ge=0,
-        description="images this recent are never candidates; None: 20 s of frames at a known frame rate, "
-        "else a tenth of the sequence length, clamped to [10, 300]",
+        description="images this many frames recent are never candidates; None: the last 20 s by the frames' "
+        "timestamps when they have them, else 20 s of frames at a known frame rate, else a tenth of the sequence "
+        "length, clamped to [10, 300]",
     )
     location_update: Literal["pairwise", "members"] = Field(
         "pairwise", description="pairwise: L = (L + g) / 2 (the study); members: mean of all member images"

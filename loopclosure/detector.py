@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import bisect
 import time
 from contextlib import contextmanager
 from typing import Callable, Iterator
@@ -15,6 +14,7 @@ from .config import Config
 from .errors import PluginError
 from .io import to_gray, to_uint8
 from .locations import LocationMap
+from .recent import RECENT_SECONDS, RecentWindow
 from .types import BinaryIndex, Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LoopClosure, Matcher
 from .verify import verify_epipolar
 
@@ -32,7 +32,7 @@ def resolve_recent_window(configured: int | None, fps: float | None = None,
     if configured is not None:
         return configured
     if fps:
-        return int(min(300, max(10, round(20 * fps))))
+        return int(min(300, max(10, round(RECENT_SECONDS * fps))))
     if sequence_length:
         return int(min(300, max(10, sequence_length // 10)))
     return 300
@@ -80,6 +80,8 @@ class LoopDetector:
         self.params = c.detector
         self.t_nn = self.params.t_nn if self.params.t_nn is not None else float(self.descriptor.default_t_nn)
         self.recent_window = resolve_recent_window(self.params.recent_window, fps, sequence_length)
+        # in seconds where the frames have timestamps (recent.py)
+        self.recent = RecentWindow(self.recent_window, self.params.recent_window is not None, fps, sequence_length)
         self.map = LocationMap(self.descriptor.metric, self._new_index, self.params.location_update,
                                self.params.location_distance)
         self.filter = BayesFilter(sigma=self.params.filter_sigma)
@@ -98,10 +100,14 @@ class LoopDetector:
 
     # --- the online API -------------------------------------------------------------------
 
-    def process(self, image: np.ndarray | Frame, index: int | None = None, name: str = "") -> FrameResult:
-        """Process the next frame; return its location, the verified loop if any, and stage timings."""
+    def process(self, image: np.ndarray | Frame, index: int | None = None, name: str = "",
+                timestamp: float | None = None) -> FrameResult:
+        """Process the next frame; return its location, the verified loop if any, and stage timings.
+
+        ``timestamp`` (seconds) measures the recent window in time: give it for a live camera.
+        """
         frame = image if isinstance(image, Frame) else Frame(
-            index=self._next_index if index is None else index, image=image, name=name)
+            index=self._next_index if index is None else index, image=image, name=name, timestamp=timestamp)
         self._next_index = frame.index + 1
         timings: dict[str, float] = {}
         with _timed(timings, "descriptor"):
@@ -142,12 +148,13 @@ class LoopDetector:
         """Begin a new session on the current map: its images may close loops with every earlier session's."""
         self.session_start = len(self.frame_ids)
         self.active = None
+        self.recent.start_session()
         if len(self.filter):  # where the last session ended says nothing about where this one starts
             self.filter.belief = np.full(len(self.filter), 1.0 / len(self.filter))
 
     def _detect(self, frame: Frame, g: np.ndarray, feats: Features, timings: dict[str, float]) -> FrameResult:
         p = self.params
-        eligible = self._eligible(frame.index)
+        eligible = self._eligible(frame)
         with _timed(timings, "proposals"):
             if p.flat:
                 proposals = [0] if len(self.map) else []
@@ -184,10 +191,9 @@ class LoopDetector:
             candidate_locations=proposals, new_location=opened,
         )
 
-    def _eligible(self, frame_index: int) -> int:
+    def _eligible(self, frame: Frame) -> int:
         """How many of the mapped images (a prefix: they are in frame order) are old enough to be candidates."""
-        old_enough = bisect.bisect_right(self.frame_ids, frame_index - self.recent_window)
-        return max(old_enough, self.session_start)
+        return self.recent.eligible(self.frame_ids, self.session_start, frame.index, frame.timestamp)
 
     def _followed_locations(self, after: int) -> set[int]:
         """Locations of the filter's most probable image and the ``after`` images mapped after it.
@@ -241,6 +247,7 @@ class LoopDetector:
         image = len(self.frame_ids)
         m.add_image(target, image, g, feats.descriptors)
         self.frame_ids.append(frame.index)
+        self.recent.add(frame.timestamp)
         self.image_features.append(feats)
         self.image_descriptors.append(g)
         self.filter.add_pose()

@@ -5,6 +5,10 @@ class LoopClosureError(Exception):
     """Base class: the command line prints the message, without a traceback, and exits 1."""
 
 
+class LoopClosureWarning(UserWarning):
+    """Base class of the package's warnings: the command line prints each as one line."""
+
+
 class ConfigError(LoopClosureError):
     """A configuration key is unknown, has the wrong type or is out of range."""
 

@@ -9,7 +9,8 @@ member) holding a JSON manifest and the arrays below. Format version 1:
 - ``frame_ids`` (n,), ``image_location`` (n,), ``image_descriptors`` (n, dim),
   ``feature_offsets`` (n+1,), ``feature_points`` (N, 2), ``feature_descriptors`` (N, bytes);
 - ``location_descriptors`` (L, dim), ``location_sums`` (L, dim), ``links`` (E, 2);
-- ``belief`` (n,), ``scalars`` = [active or -1, next frame index, session start].
+- ``belief`` (n,), ``scalars`` = [active or -1, next frame index, session start];
+- ``image_timestamps`` (n,), seconds, NaN where unknown (optional: a map without it has none).
 
 The per-location binary indexes are derived data: loading rebuilds them by adding every
 image's descriptors again in the original order, which gives the same index bit for bit
@@ -79,6 +80,7 @@ def save_map(detector, path: str | Path, records: list[dict] | None = None, extr
                             dtype=np.int64).reshape(-1, 2),
         "belief": d.filter.belief.astype(np.float64),
         "scalars": np.asarray([-1 if d.active is None else d.active, d._next_index, d.session_start], dtype=np.int64),
+        "image_timestamps": np.asarray(d.recent.stamps, dtype=np.float64).reshape(n),
     }
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
@@ -174,3 +176,5 @@ def _restore(det, manifest: dict, a: dict[str, np.ndarray]) -> None:
     det.active = None if active < 0 else active
     det._next_index = next_index
     det.session_start = session_start
+    stamps = a.get("image_timestamps")  # the recent window in seconds needs them
+    det.recent.restore(stamps.tolist() if stamps is not None else [float("nan")] * len(det.frame_ids), session_start)
