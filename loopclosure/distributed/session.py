@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import logging
+import os
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Any, Iterator
 
 from ..errors import LoopClosureError
@@ -41,8 +43,11 @@ def ray_session(address: str, **init_options: Any) -> Iterator[Any]:
         _check_reachable(address)
     # "local" is Ray's own word for a new private instance, even where `ray start` runs a cluster
     options: dict[str, Any] = {"address": address, "logging_level": logging.WARNING, **init_options}
+    refused = getattr(ray.exceptions, "AuthenticationError", ())  # older Ray releases have no token authentication
     try:
         ray.init(**options)
+    except refused:
+        raise RayUnavailableError(_token_problem(address)) from None
     except (ConnectionError, ValueError, RuntimeError) as exc:
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise RayUnavailableError(f"--ray {address}: cannot connect to a Ray cluster ({reason})") from None
@@ -50,6 +55,30 @@ def ray_session(address: str, **init_options: Any) -> Iterator[Any]:
         yield ray
     finally:
         ray.shutdown()  # disconnects this driver; a cluster started by `ray start` keeps running
+
+
+def token_source() -> str | None:
+    """Where Ray takes this machine's authentication token from, or None when it has none.
+
+    Recent Ray releases (2.61 among them) start clusters with token authentication: every node and
+    every driver needs the head's token, in ``RAY_AUTH_TOKEN``, the file ``RAY_AUTH_TOKEN_PATH``
+    names, or ``~/.ray/auth_token``.
+    """
+    if os.environ.get("RAY_AUTH_TOKEN"):
+        return "RAY_AUTH_TOKEN"
+    path = Path(os.environ.get("RAY_AUTH_TOKEN_PATH") or Path.home() / ".ray" / "auth_token")
+    return str(path) if path.is_file() else None
+
+
+def _token_problem(address: str) -> str:
+    """One line for a refused connection: no token here, or not the cluster's."""
+    fix = ("copy the head's token (`ray get-auth-token` on the head) to ~/.ray/auth_token on this machine, "
+           "or set RAY_AUTH_TOKEN")
+    found = token_source()
+    if found is None:
+        return f"--ray {address}: the cluster uses token authentication and this machine has no token; {fix}"
+    return (f"--ray {address}: the cluster refused this machine's token ({found}); {fix} "
+            "(or, if the cluster runs with RAY_AUTH_MODE=disabled, set RAY_AUTH_MODE=disabled here too)")
 
 
 def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
@@ -65,7 +94,8 @@ def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
     except OSError as exc:
         raise RayUnavailableError(f"--ray {address}: no Ray head answers there ({exc.strerror or exc}); "
-                                  f"start one with `ray start --head --port={port}`") from None
+                                  f"start one with `ray get-auth-token --generate` and `ray start --head "
+                                  f"--port={port}`") from None
 
 
 def describe_error(exc: BaseException) -> str:
