@@ -35,8 +35,8 @@ def mark_complete(folder: Path) -> None:
 def check_complete(path: str | Path, levels: int = 3) -> None:
     """An ``InputError`` when ``path`` or one of its ``levels`` parents is marked incomplete.
 
-    A generated sequence is read through its sub-folders (``OUT/sequences/00/image_0``), so the
-    mark at its root must stop every one of them.
+    A generated sequence is read through its sub-folders (``OUT/sequences/00/image_0``, three
+    levels down), so the mark at its root must stop every one of them.
     """
     path = Path(path)
     for folder in [path, *list(path.parents)[:levels]]:

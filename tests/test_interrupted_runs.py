@@ -109,12 +109,13 @@ def test_an_interrupted_sim_is_refused_by_every_loader_until_rerun(tmp_path, mon
     assert len(list((out / "sequences" / "00" / "image_0").glob("*.png"))) == 2
 
     sequence = out / "sequences" / "00"
-    for source in (f"kitti:{sequence}", str(sequence / "image_0"), f"sim:{out}"):
+    for command, source in [("run", f"kitti:{sequence}"), ("run", str(sequence / "image_0")), ("run", f"sim:{out}"),
+                            ("slam", str(out))]:
         with pytest.raises(SystemExit) as exc:
-            main(["run", source, "--out", str(tmp_path / "run")])
+            main([command, source, "--out", str(tmp_path / "run")])
         err = capsys.readouterr().err.strip()
         assert exc.value.code == 1 and len(err.splitlines()) == 1, (source, err)
-        assert "incomplete" in err and "loopclosure sim" in err, (source, err)
+        assert f"{out} is incomplete" in err and f"loopclosure sim --out {out}" in err, (source, err)
 
     monkeypatch.setattr(SimSequence, "image", render)
     with pytest.raises(SystemExit) as exc:

@@ -108,7 +108,7 @@ def open_sequence(root: str | Path) -> KittiSequence:
     if not root.is_dir():
         raise InputError(f"{root}: sequence folder not found")
     root = _single_sequence(root)
-    check_complete(root)
+    check_complete(root, levels=2)  # OUT/sequences/00 of an unfinished `loopclosure sim --out OUT`
     velodyne = root / "velodyne"
     scans = sorted(velodyne.glob("*.bin"))
     if not scans:

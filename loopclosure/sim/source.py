@@ -23,7 +23,7 @@ class WrittenSequence:
 
     def __init__(self, path: str | Path) -> None:
         self.root = Path(path)
-        check_complete(self.root)  # world.json may be an earlier run's while a new one is written
+        check_complete(self.root, levels=0)  # world.json may be an earlier run's while a new one is written
         meta_path = self.root / "world.json"
         if not meta_path.is_file():
             raise InputError(f"{self.root}: not a generated sequence (no world.json; write one with loopclosure sim)")
