@@ -11,8 +11,8 @@ member) holding a JSON manifest and the arrays below. Format version 1:
 - ``location_descriptors`` (L, dim), ``location_sums`` (L, dim), ``links`` (E, 2);
 - ``belief`` (n,), ``scalars`` = [active or -1, next frame index, session start];
 - optional (absent from older maps): ``image_cameras`` (n, 3, 3) each image's intrinsics (NaN
-  where the source gave none), and
-  the manifest's ``consistency``, the recent loop hypotheses as [frame, image, inliers, accepted].
+  where the source gave none), ``image_timestamps`` (n,) seconds (NaN where unknown), and the
+  manifest's ``consistency``, the recent loop hypotheses as [frame, image, inliers, accepted].
 
 The per-location binary indexes are derived data: loading rebuilds them by adding every
 image's descriptors again in the original order, which gives the same index bit for bit
@@ -86,6 +86,7 @@ def save_map(detector, path: str | Path, records: list[dict] | None = None, extr
         "scalars": np.asarray([-1 if d.active is None else d.active, d._next_index, d.session_start], dtype=np.int64),
         "image_cameras": np.asarray([np.full((3, 3), np.nan) if k is None else k for k in d.image_cameras],
                                     dtype=np.float64).reshape(n, 3, 3),
+        "image_timestamps": np.asarray(d.recent.stamps, dtype=np.float64).reshape(n),
     }
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
@@ -190,3 +191,5 @@ def _restore(det, manifest: dict, a: dict[str, np.ndarray]) -> None:
     det.active = None if active < 0 else active
     det._next_index = next_index
     det.session_start = session_start
+    stamps = a.get("image_timestamps")  # the recent window in seconds needs them
+    det.recent.restore(stamps.tolist() if stamps is not None else [float("nan")] * len(det.frame_ids), session_start)

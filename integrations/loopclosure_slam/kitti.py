@@ -17,7 +17,7 @@ import numpy as np
 
 from loopclosure.datasets.kitti import numbers as _numbers, read_kitti_calib
 from loopclosure.errors import InputError
-from loopclosure.io import read_image
+from loopclosure.io import check_complete, read_image
 
 from .geometry import make_pose, orthonormalize
 
@@ -94,6 +94,7 @@ def open_sequence(root: str | Path) -> KittiSequence:
     if not root.is_dir():
         raise InputError(f"{root}: sequence folder not found")
     root = _single_sequence(root)
+    check_complete(root, levels=2)  # OUT/sequences/00 of an unfinished `loopclosure sim --out OUT`
     velodyne = root / "velodyne"
     scans = sorted(velodyne.glob("*.bin"))
     if not scans:

@@ -36,15 +36,22 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Generate a synthetic drive: camera, labels, LiDAR, poses and ground-truth loops."""
         from ..cli import console, progress_bar
+        from ..io import check_output_folder
         from .sequence import SimConfig, SimSequence
         from .writer import write_sequence
 
+        check_output_folder(out)
         width, height = parse_size(size)
         seq = SimSequence(SimConfig(frames=frames, seed=seed, width=width, height=height, appearance_change=appearance))
-        with progress_bar("generating") as bar:
-            task = bar.add_task("frames", total=frames, info="")
-            root = write_sequence(seq, out, color=color, lidar=lidar, workers=workers,
-                                  on_progress=lambda done, total: bar.update(task, completed=done))
+        try:
+            with progress_bar("generating") as bar:
+                task = bar.add_task("frames", total=frames, info="")
+                root = write_sequence(seq, out, color=color, lidar=lidar, workers=workers,
+                                      on_progress=lambda done, total: bar.update(task, completed=done))
+        except KeyboardInterrupt:
+            console().print(f"{out} is incomplete and marked so (no loader reads it); run the same command again "
+                            "to write it whole (the same seed gives the same bytes)", highlight=False, soft_wrap=True)
+            raise
         console().print(f"{frames} frames -> {root} (ground truth in {Path(out) / 'groundtruth'})")
 
     @app.command()
@@ -57,8 +64,10 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Generate a small town, detect its loops and score them: writes summary.json and trajectory.png."""
         from ..cli import build_config, console, progress_bar
+        from ..io import check_output_folder
         from . import demo as demo_module
 
+        check_output_folder(out)
         width, height = parse_size(size)
         cfg = build_config(None, None, None, set_)
         n = frames or demo_module.DEMO_FRAMES
