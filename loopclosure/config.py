@@ -22,7 +22,7 @@ class DetectorConfig(_Section):
     t_nn: float | Literal["auto", "descriptor"] = Field(
         "auto", description="new-location distance threshold: a number; auto: measured on the sequence's first "
         "images so that locations hold about 20 s of frames (10 images without a frame rate), cut at the largest "
-        "changes of view (see loopclosure.continuity); descriptor: the descriptor plugin's fixed default (HTMap)")
+        "changes of view (see loopclosure.continuity; the descriptor's default until then); descriptor: the descriptor plugin's fixed default (HTMap)")
     t_llc: float = Field(0.65, ge=0, le=1, description="location proposal threshold on 1 - normalised distance")
     max_proposals: int | None = Field(
         None, ge=1, description="search at most this many of the proposed locations, the most similar (plus the "

@@ -16,7 +16,7 @@ largest changes of view, whatever the descriptor's units and the sampling densit
 a frame rate is usually a sparse set of photographs).
 
 The distances are collected over the first ``frames`` images (at least three locations' worth).
-Until 20 are in there is no threshold (every image joins the first location); after ``frames``
+Until 20 are in, the descriptor's own default stands in; after ``frames``
 images the threshold is fixed, so a long run's locations keep one meaning.
 """
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 from contextlib import contextmanager
 from typing import Callable, Iterator
@@ -109,13 +108,13 @@ class LoopDetector:
 
     @property
     def t_nn(self) -> float:
-        """The new-location threshold in use: set, the descriptor's, or calibrated on the sequence (inf
-        while calibration has too few images: they all join the first location)."""
+        """The new-location threshold in use: set, calibrated on the sequence, or the descriptor's
+        default (also while the calibration has measured too few images)."""
         t = self.params.t_nn
-        if t == "descriptor":
+        if t == "auto" and self.calibration.value is not None:
+            return self.calibration.value
+        if t in ("auto", "descriptor"):
             return float(self.descriptor.default_t_nn)
-        if t == "auto":
-            return math.inf if self.calibration.value is None else self.calibration.value
         return float(t)
 
     # --- the online API -------------------------------------------------------------------

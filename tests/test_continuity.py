@@ -54,10 +54,11 @@ def test_locations_hold_twenty_seconds_of_frames_or_ten_images():
 class ScaledDescriptor:
     """A descriptor that moves on with every frame (a random walk), in units ``scale`` times larger."""
 
-    name, metric, dim, default_t_nn = "scaled", "euclidean", 16, 10.0
+    name, metric, dim = "scaled", "euclidean", 16
 
     def __init__(self, scale: float) -> None:
         self.scale = scale
+        self.default_t_nn = 10.0 * scale  # stands in until the calibration has measured enough
         self.path = walk(200, self.dim, seed=3)
 
     def describe(self, frame):
@@ -79,7 +80,7 @@ def test_the_calibrated_map_does_not_depend_on_the_descriptor_units():
     assert maps[0] == maps[1] and 3 <= len(set(maps[0])) <= 10
     fixed = []
     for scale in (1.0, 1000.0):  # a fixed threshold: one map fragments while the other collapses
-        det = LoopDetector(load_config(None, ["recent_window=10", "t_nn=descriptor"]),
+        det = LoopDetector(load_config(None, ["recent_window=10", "t_nn=10.0"]),
                            descriptor=ScaledDescriptor(scale))
         fixed.append(len({det.process(f).location for f in frames}))
     assert max(fixed) >= 10 * min(fixed)
