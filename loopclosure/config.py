@@ -25,8 +25,9 @@ class DetectorConfig(_Section):
         "changes of view (see loopclosure.continuity; the descriptor's default until then); descriptor: the descriptor plugin's fixed default (HTMap)")
     t_llc: float = Field(0.65, ge=0, le=1, description="location proposal threshold on 1 - normalised distance")
     max_proposals: int | None = Field(
-        None, ge=1, description="search at most this many of the proposed locations, the most similar (plus the "
-        "active one, and those of a tracked revisit or followed belief); None: every location above t_llc (HTMap)")
+        3, ge=1, description="search at most this many of the proposed locations, the most similar (plus the "
+        "active one, and those of a tracked revisit or followed belief), so the search per frame stops growing "
+        "with the map; None: every location above t_llc (HTMap)")
     ratio: float = Field(0.8, gt=0, le=1, description="nearest-neighbour ratio test")
     t_inliers: int = Field(45, ge=8, description="epipolar inliers that accept a loop on one frame's evidence (HTMap)")
     t_inliers_weak: int | None = Field(

@@ -6,6 +6,8 @@ detector:
   # each location's running descriptor; the default compares with its nearest image, which finds a
   # revisit whose location's mean has drifted
   location_distance: descriptor
+  # every location above t_llc is searched; the default searches the three most similar
+  max_proposals: null
   # every loop on one frame's evidence; the default also accepts weaker matches that consecutive
   # frames agree on (loopclosure.consistency)
   t_inliers_weak: null

@@ -7,7 +7,8 @@ frame alike:
   keypoints are returned in the original image's pixels): a 31-pixel patch on a 120-pixel image
   leaves few describable corners, and the pyramid's upper levels none;
 - when the FAST threshold finds fewer than a quarter of ``n_keypoints`` (a dark, blurred or
-  weakly textured image), detection is repeated at ``min_fast_threshold`` (ORB-SLAM's fallback).
+  weakly textured image), detection is repeated at ``min_fast_threshold`` (ORB-SLAM's fallback);
+  an enlarged image is detected at ``min_fast_threshold`` straight away.
 """
 
 from __future__ import annotations
@@ -77,8 +78,11 @@ class ORB:
         if min(gray.shape[:2]) < MIN_SIDE:
             return _empty()
         image, scale = working_image(gray, self.min_side)
-        keypoints, descriptors = self._orb.detectAndCompute(image, None)
-        if self._fallback is not None and len(keypoints) < self.n_keypoints // 4:
+        # an enlarged image holds little detail by construction: straight to the lower threshold
+        # (at 160x120 the first pass found too few corners for three images in four)
+        first = self._fallback if scale != 1.0 and self._fallback is not None else self._orb
+        keypoints, descriptors = first.detectAndCompute(image, None)
+        if first is self._orb and self._fallback is not None and len(keypoints) < self.n_keypoints // 4:
             keypoints, descriptors = self._fallback.detectAndCompute(image, None)
         return _features(keypoints, descriptors, scale)
 
@@ -118,8 +122,9 @@ class FastBinary:
         if min(gray.shape[:2]) < MIN_SIDE:
             return _empty()
         image, scale = working_image(gray, self.min_side)
-        keypoints = self._fast.detect(image, None)
-        if self._fallback is not None and len(keypoints) < self.n_keypoints // 4:
+        first = self._fallback if scale != 1.0 and self._fallback is not None else self._fast
+        keypoints = first.detect(image, None)
+        if first is self._fast and self._fallback is not None and len(keypoints) < self.n_keypoints // 4:
             keypoints = self._fallback.detect(image, None)
         if len(keypoints) > self.n_keypoints:
             keypoints = sorted(keypoints, key=lambda kp: -kp.response)[: self.n_keypoints]
