@@ -8,8 +8,8 @@ it is a number of frames, from ``detector.resolve_recent_window`` (the one defin
 number): 20 s at a known frame rate, else a tenth of a known sequence length, else 300.
 
 A window that hides every mapped image finds nothing, silently: so it says so once, with a
-``RecentWindowWarning``, at the last frame of a sequence of known length, or, on a stream of
-unknown length with a window in frames, after ``HIDDEN_WARNING_IMAGES`` images.
+``RecentWindowWarning``, at the last frame of a sequence of known length, or, on a stream whose
+rate and length are both unknown (HTMap's 300 frames), after ``HIDDEN_WARNING_IMAGES`` images.
 """
 
 from __future__ import annotations
@@ -39,6 +39,9 @@ class RecentWindow:
         self.frames = frames  # the window in frames, used where timestamps are not known
         self.seconds = None if configured else RECENT_SECONDS
         self.sequence_length = sequence_length
+        # a stream whose rate and length are both unknown gets HTMap's 300 frames, which the caller may
+        # not expect; a window the caller chose (directly or by the frame rate) is left alone
+        self._default_window = not configured and not fps and not sequence_length
         if configured:
             self._origin = "detector.recent_window"
         elif fps:
@@ -105,7 +108,7 @@ class RecentWindow:
             message = (f"the recent window ({self.describe(timed)}) hid every earlier image from each of the "
                        f"{self.sequence_length} frames, so no loop could be searched"
                        + ("" if timed or self.seconds is None else f"; {advice}"))
-        elif self.seconds is not None and not timed and mapped >= HIDDEN_WARNING_IMAGES:
+        elif self._default_window and not timed and mapped >= HIDDEN_WARNING_IMAGES:
             message = (f"the recent window ({self.describe(timed)}) has hidden all {mapped} images mapped so far "
                        f"from the search: no loop is found before frame {self.frames}; {advice}")
         else:

@@ -74,15 +74,26 @@ def test_the_boundary_is_inclusive_and_timestamps_going_back_fall_back_to_frames
     assert not window.timed(60.0) and window.eligible(ids, 0, 6, 60.0) == 4  # frames 0..3: 3 frames old
 
 
-def test_a_window_that_hides_every_image_of_a_stream_warns_once():
-    detector = LoopDetector(load_config(None, ["t_inliers=30"]), fps=10)  # 200 frames
+def test_a_stream_of_unknown_rate_and_length_warns_once_about_htmaps_window():
+    detector = LoopDetector(load_config(None, ["t_inliers=30"]))  # neither rate nor length: 300 frames
     with pytest.warns(RecentWindowWarning) as caught:
         for k in range(HIDDEN_WARNING_IMAGES + 20):
             detector.process(textured_image(k % 7, size=(120, 160)))
     assert len(caught) == 1
     text = str(caught[0].message)
-    assert f"has hidden all {HIDDEN_WARNING_IMAGES} images" in text and "200 frames: 20 s at fps=10" in text
+    assert f"has hidden all {HIDDEN_WARNING_IMAGES} images" in text and "300 frames" in text
     assert "timestamp=" in text and "sequence_length=" in text
+
+
+def test_a_stream_at_a_known_rate_does_not_warn_before_its_window_has_passed():
+    """A live camera at 10 Hz has no candidates for its first 20 s by design: nothing to warn about."""
+    import warnings
+
+    detector = LoopDetector(load_config(None, ["t_inliers=30"]), fps=10)  # 200 frames
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RecentWindowWarning)
+        for k in range(HIDDEN_WARNING_IMAGES + 20):
+            detector.process(textured_image(k % 7, size=(120, 160)))
 
 
 def test_a_window_longer_than_the_sequence_warns_at_its_last_frame(tmp_path):
