@@ -157,3 +157,53 @@ def test_equalized_input_makes_the_descriptor_exposure_invariant(tiny_weights: P
     assert not d.equalize and json.loads(raw.with_suffix(".json").read_text())["config"]["equalize"] is False
     g = d.describe_batch(frames)
     assert np.linalg.norm(g[0] - g[1]) > 0.25 * np.linalg.norm(g[0] - g[2])  # without it, exposure shows
+
+
+def test_calibration_measures_images_the_step_apart():
+    from loopclosure_plugins.learned.calibration import consecutive_t_nn
+
+    line = np.arange(12, dtype=np.float64)[:, None] * [3.0, 4.0]  # 5 apart per image
+    assert consecutive_t_nn([line]) == 5.0
+    assert consecutive_t_nn([line], step=3) == 15.0
+    assert consecutive_t_nn([line, 2 * line[:4]], step=3) == 22.5  # each sequence weighs the same
+    assert consecutive_t_nn([line, line[:3]], step=3) == 15.0  # too short for the step: not counted
+
+
+def test_too_short_for_the_calibration_step_fails_before_training(tiny_weights: Path, tmp_path: Path):
+    images = json.loads(tiny_weights.with_suffix(".json").read_text())["config"]["images"][0]
+    out = tmp_path / "w.pt"
+    assert cli("train", "dipvae", "--images", images, "--size", "32", "--epochs", "1", "--batch-size", "4",
+               "--calibration-step", "8", "--out", str(out)) == 1  # 8 images: none is 8 after another
+    assert not out.exists() and not out.with_suffix(".ckpt").exists()
+
+
+def test_recipe_regenerates_synthetic_training_images(tmp_path: Path):
+    """Trained on a ``loopclosure sim`` camera folder, the recipe names the command that rewrites it."""
+    import shlex
+
+    from loopclosure.io import list_images, read_image
+    from loopclosure_plugins.learned.calibration import consecutive_t_nn
+    from loopclosure_plugins.learned.dipvae import DipVaeDescriptor
+
+    assert cli("sim", "--frames", "6", "--size", "64x48", "--seed", "1001", "--no-lidar", "--out",
+               str(tmp_path / "drive")) == 0
+    camera = tmp_path / "drive" / "sequences" / "00" / "image_2"
+    out = tmp_path / "w.pt"
+    assert cli("train", "dipvae", "--images", str(camera), "--size", "32", "--epochs", "1", "--batch-size", "4",
+               "--calibration-step", "2", "--out", str(out)) == 0
+    report = json.loads(out.with_suffix(".json").read_text())
+    (source,) = report["sources"]
+    assert source["folder"] == str(camera) and source["images_used"] == source["images_listed"] == 6
+    sim = source["sim"]
+    assert sim["config"]["seed"] == 1001 and sim["fps"] == 10.0 and sim["camera"].startswith("image_2")
+    argv = shlex.split(sim["command"])
+    assert argv[:2] == ["loopclosure", "sim"]
+    argv[argv.index("--out") + 1] = str(tmp_path / "again")
+    assert cli(*argv[1:]) == 0
+    again = tmp_path / "again" / "sequences" / "00" / "image_2"
+    assert [p.read_bytes() for p in list_images(again)] == [p.read_bytes() for p in list_images(camera)]
+    # the default t_nn is the median distance between images two apart, as asked
+    d = DipVaeDescriptor(size=32, weights=str(out))
+    g = d.describe_batch([Frame(i, read_image(p)) for i, p in enumerate(list_images(camera))])
+    assert report["config"]["calibration_step"] == 2
+    assert d.default_t_nn == report["t_nn"] == pytest.approx(consecutive_t_nn([g], step=2), abs=2e-4)

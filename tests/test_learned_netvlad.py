@@ -124,3 +124,23 @@ def test_bad_image_names_the_frame():
     d = plugins.create("descriptor", "gem", width=64, height=64, t_nn=0.1)
     with pytest.raises(InputError, match="frame x.png"):
         d.describe(Frame(0, np.zeros((10, 10), np.float64), name="x.png"))
+
+
+def test_fit_calibrates_at_the_step_and_names_its_sources(tmp_path: Path, tiny_fit: Path):
+    import json
+
+    import cv2
+
+    from loopclosure_plugins.learned.calibration import consecutive_t_nn
+    from loopclosure_plugins.learned.netvlad_fit import FitConfig, fit
+
+    images = json.loads(tiny_fit.with_suffix(".json").read_text())["config"]["images"][0]
+    report = fit(FitConfig(images=[images], clusters=4, pca_dim=64, width=64, height=64, features_per_image=8,
+                           calibration_step=2), tmp_path / "fit.npz")
+    assert report["sources"] == [{"folder": images, "images_used": 6, "images_listed": 6}]
+    d = plugins.create("descriptor", "netvlad", weights=str(tmp_path / "fit.npz"), width=64, height=64)
+    g = d.describe_batch([Frame(i, cv2.imread(str(Path(images) / f"{i}.png"))) for i in range(6)])
+    assert d.default_t_nn == report["t_nn"]["5"] == pytest.approx(consecutive_t_nn([g], step=2), rel=1e-2)
+    with pytest.raises(InputError, match="step 6"):
+        fit(FitConfig(images=[images], clusters=4, pca_dim=64, width=64, height=64, calibration_step=6),
+            tmp_path / "short.npz")

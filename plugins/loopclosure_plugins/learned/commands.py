@@ -25,6 +25,8 @@ def train_dipvae(
     seed: int = typer.Option(0),
     max_per_folder: int = typer.Option(0, min=0, help="use an even subsample of at most this many images per folder"),
     equalize: bool = typer.Option(True, help="equalise each image's luminance histogram first (exposure-invariant)"),
+    calibration_step: int = typer.Option(1, min=1, help="default t_nn: the median distance between images this "
+                                         "many apart in each folder (after --max-per-folder); 10: 1 s at 10 Hz"),
     checkpoint: Optional[Path] = typer.Option(None, help="checkpoint file [default: OUT with suffix .ckpt]"),
     resume: bool = typer.Option(True, help="continue from the checkpoint's last finished epoch"),
     device: Optional[str] = typer.Option(None, help="torch device [default: cuda when present, else cpu]"),
@@ -39,7 +41,8 @@ def train_dipvae(
     check_images(*images)
     config = TrainConfig(images=[str(p) for p in images], size=size, latent=latent, epochs=epochs,
                          batch_size=batch_size, lr=lr, lambda_od=lambda_od, lambda_d=lambda_d, beta=beta,
-                         seed=seed, max_images_per_folder=max_per_folder, equalize=equalize, device=device)
+                         seed=seed, max_images_per_folder=max_per_folder, equalize=equalize,
+                         calibration_step=calibration_step, device=device)
     checkpoint = checkpoint or out.with_suffix(".ckpt")
     with progress_bar("loading") as bar:
         task = bar.add_task("images", total=None, info="")
@@ -65,6 +68,8 @@ def train_netvlad(
     max_per_folder: int = typer.Option(0, min=0, help="use an even subsample of at most this many images per folder"),
     features_per_image: int = typer.Option(50, min=1, help="local features per image fed to k-means"),
     seed: int = typer.Option(0),
+    calibration_step: int = typer.Option(1, min=1, help="default t_nn: the median distance between images this "
+                                         "many apart in each folder (after --max-per-folder); 10: 1 s at 10 Hz"),
     device: Optional[str] = typer.Option(None),
 ) -> None:
     """Fit NetVLAD cluster centres (k-means), PCA-whitening and the default thresholds on EfficientNet-Lite0 features."""
@@ -74,7 +79,7 @@ def train_netvlad(
     check_images(*images)
     config = FitConfig(images=[str(p) for p in images], clusters=clusters, pca_dim=pca_dim,
                        max_images_per_folder=max_per_folder, features_per_image=features_per_image, seed=seed,
-                       device=device)
+                       calibration_step=calibration_step, device=device)
     with progress_bar("fitting") as bar:
         task = bar.add_task("netvlad", total=None, info="")
 

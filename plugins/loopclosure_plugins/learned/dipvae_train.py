@@ -14,8 +14,9 @@ from loopclosure.errors import InputError
 from loopclosure.io import atomic_write_bytes, atomic_write_text, list_images, read_image
 from loopclosure.types import Frame
 
-from .calibration import consecutive_t_nn
+from .calibration import check_calibration, consecutive_t_nn
 from .dipvae import WEIGHTS_FORMAT
+from .provenance import training_sources
 from .runtime import equalized, rgb_resized, torch_device
 
 StepCallback = Callable[[int, int, int, dict], None]  # (epoch, step, steps per epoch, metrics)
@@ -35,13 +36,14 @@ class TrainConfig:
     seed: int = 0
     max_images_per_folder: int = 0  # 0: all; else an even subsample, for quick runs
     equalize: bool = True  # train (and describe) on luminance-equalised images: exposure-invariant
+    calibration_step: int = 1  # t_nn: median distance between images this many apart in each folder
     device: str | None = None
 
     def architecture(self) -> dict:
-        """What a checkpoint must agree on to be resumed (the epoch count may grow)."""
+        """What a checkpoint must agree on to be resumed (the epoch count and the calibration may change)."""
         d = asdict(self)
-        d.pop("epochs")
-        d.pop("device")
+        for key in ("epochs", "device", "calibration_step"):
+            d.pop(key)
         return d
 
 
@@ -138,6 +140,7 @@ def train(config: TrainConfig, out: Path, checkpoint: Path, data: TrainingSet,
     images = equalized(data.images) if config.equalize and len(data.images) else data.images
     if len(images) < 2:
         raise InputError(f"training needs at least 2 images, got {len(images)}")
+    check_calibration(data.sequences, config.calibration_step)
     steps = max(1, len(images) // config.batch_size)
     for epoch in range(first_epoch, config.epochs):
         # every epoch's shuffle and augmentation derive from (seed, epoch): a resumed run repeats them
@@ -163,9 +166,9 @@ def train(config: TrainConfig, out: Path, checkpoint: Path, data: TrainingSet,
                      "optimiser": optimiser.state_dict(), "history": history}, checkpoint)
     model.eval()
     descriptors = encode(model.encoder, images, device)
-    t_nn = consecutive_t_nn([descriptors[seq] for seq in data.sequences])
-    report = {"config": asdict(config), "epochs_done": len(history), "history": history, "t_nn": t_nn,
-              "images": int(len(images))}
+    t_nn = consecutive_t_nn([descriptors[seq] for seq in data.sequences], config.calibration_step)
+    report = {"config": asdict(config), "sources": training_sources(config.images, [len(s) for s in data.sequences]),
+              "epochs_done": len(history), "history": history, "t_nn": t_nn, "images": int(len(images))}
     _save_torch({"format": WEIGHTS_FORMAT, "shape": model.shape.as_dict(),
                  "encoder": {k: v.cpu() for k, v in model.encoder.state_dict().items()},
                  "t_nn": t_nn, "input": "equalized" if config.equalize else "raw", "recipe": json.dumps(report)}, out)

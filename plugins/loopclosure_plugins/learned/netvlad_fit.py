@@ -13,8 +13,9 @@ from loopclosure.errors import InputError
 from loopclosure.io import atomic_write_bytes, atomic_write_text, list_images, read_image
 from loopclosure.types import Frame
 
-from .calibration import consecutive_t_nn
+from .calibration import check_calibration, consecutive_t_nn
 from .netvlad import GEM_BLOCK, VLAD_BLOCK, WEIGHTS_FORMAT
+from .provenance import training_sources
 
 Progress = Callable[[str, int, int], None]
 
@@ -30,6 +31,7 @@ class FitConfig:
     height: int = 240
     batch_size: int = 16
     seed: int = 0
+    calibration_step: int = 1  # t_nn: median distance between images this many apart in each folder
     device: str | None = None
 
 
@@ -60,6 +62,7 @@ def fit(config: FitConfig, out: Path, on_progress: Progress | None = None) -> di
     sequences = [np.arange(bounds[i], bounds[i + 1]) for i in range(len(folders))]
     if len(paths) < 3:
         raise InputError(f"netvlad fitting needs at least 3 images, got {len(paths)}")
+    check_calibration(sequences, config.calibration_step)
     rng = np.random.default_rng(config.seed)
     backbone = Backbone((VLAD_BLOCK, GEM_BLOCK), config.width, config.height, config.device)
     local_maps, gems, samples = [], [], []
@@ -97,9 +100,10 @@ def fit(config: FitConfig, out: Path, on_progress: Progress | None = None) -> di
     values = []
     for n in lengths:
         cropped = whitened[:, :n] / np.linalg.norm(whitened[:, :n], axis=1, keepdims=True).clip(1e-12)
-        values.append(consecutive_t_nn([cropped[s] for s in sequences]))
-    gem_t_nn = consecutive_t_nn([np.concatenate(gems)[s] for s in sequences])
-    report = {"config": asdict(config), "images": len(paths), "vlad_dim": int(vlads.shape[1]), "pca_dim": pca_dim,
+        values.append(consecutive_t_nn([cropped[s] for s in sequences], config.calibration_step))
+    gem_t_nn = consecutive_t_nn([np.concatenate(gems)[s] for s in sequences], config.calibration_step)
+    report = {"config": asdict(config), "sources": training_sources(config.images, [len(f) for f in folders]),
+              "images": len(paths), "vlad_dim": int(vlads.shape[1]), "pca_dim": pca_dim,
               "alpha": alpha, "t_nn": dict(zip(map(str, lengths), values)), "gem_t_nn": gem_t_nn,
               "explained_variance": float(pca.explained_variance_ratio_.sum())}
     import io
