@@ -76,9 +76,15 @@ def measure(name: str, spec: dict, descriptor: str, work: Path) -> dict:
     from loopclosure.evaluation.runs import evaluate_run, read_run
     from loopclosure.runner import run, write_run
 
+    import warnings
+
+    from loopclosure.recent import RecentWindowWarning
+
     config = load_config(None, [f"descriptor.name={descriptor}"])
     source = open_source(spec["source"])
-    result = run(source, config)
+    with warnings.catch_warnings():  # KITTI 07's 16 s lie inside the window by design: said in the table
+        warnings.simplefilter("ignore", RecentWindowWarning)
+        result = run(source, config)
     folder = work / f"{name}-{descriptor}"
     summary = write_run(result, config, folder)
     row = {"set": name, "descriptor": descriptor, "frames": summary["frames"], "locations": summary["locations"],
