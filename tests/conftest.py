@@ -38,3 +38,22 @@ def textured_image(seed: int, size: tuple[int, int] = (240, 320)) -> np.ndarray:
         cv2.rectangle(img, (x, y), (x + int(rng.integers(5, 30)), y + int(rng.integers(5, 30))),
                       int(rng.integers(0, 255)), -1)
     return img
+
+
+def write_revisit(root: Path, places: int, size: tuple[int, int] = (240, 320)) -> tuple[Path, Path]:
+    """``places`` textured places seen twice (the second time shifted by a few pixels) as images in
+    ``root/images``, and their ground truth in HTMap's loop file ``root/gt.txt``."""
+    import cv2
+
+    from loopclosure.evaluation.groundtruth import GroundTruth, write_loops_txt
+
+    images = root / "images"
+    images.mkdir()
+    for k in range(2 * places):
+        img = textured_image(k % places, size)
+        cv2.imwrite(str(images / f"{k:03d}.png"), np.roll(img, 4, axis=1) if k >= places else img)
+    rows = [[] for _ in range(2 * places)]
+    for k in range(places):
+        rows[places + k] = [k]
+    write_loops_txt(GroundTruth.from_rows(rows, 2 * places), root / "gt.txt")
+    return images, root / "gt.txt"

@@ -15,7 +15,6 @@ from loopclosure import plugins
 from loopclosure.datasets import open_source
 from loopclosure.distributed.describe import describe_source, plan_shards, write_descriptors
 from loopclosure.distributed.paths import absolute_spec
-from loopclosure.errors import InputError
 
 
 @pytest.fixture(scope="module")

@@ -14,20 +14,18 @@ import subprocess
 import sys
 from pathlib import Path
 
-import cv2
 import faiss
 import numpy as np
 import pytest
 
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'loopclosure[ray]')")
 
-from conftest import textured_image  # noqa: E402
+from conftest import write_revisit  # noqa: E402
 from loopclosure import plugins  # noqa: E402
 from loopclosure.datasets import open_source  # noqa: E402
 from loopclosure.distributed.describe import describe_source, write_descriptors  # noqa: E402
 from loopclosure.distributed.ray_backend import run_points_on_ray  # noqa: E402
 from loopclosure.evaluation.grid import GridPoint, expand_grid  # noqa: E402
-from loopclosure.evaluation.groundtruth import GroundTruth, write_loops_txt  # noqa: E402
 from loopclosure.evaluation.sweep import FAILURES_FILE, run_points, write_results  # noqa: E402
 
 PLACES = 8
@@ -52,17 +50,7 @@ def cluster():
 @pytest.fixture(scope="module")
 def revisit(tmp_path_factory) -> tuple[Path, Path]:
     """Eight places seen twice (shifted by a few pixels the second time) and the ground truth."""
-    root = tmp_path_factory.mktemp("revisit")
-    images = root / "images"
-    images.mkdir()
-    for k in range(2 * PLACES):
-        img = textured_image(k % PLACES)
-        cv2.imwrite(str(images / f"{k:03d}.png"), np.roll(img, 4, axis=1) if k >= PLACES else img)
-    rows = [[] for _ in range(2 * PLACES)]
-    for k in range(PLACES):
-        rows[PLACES + k] = [k]
-    write_loops_txt(GroundTruth.from_rows(rows, 2 * PLACES), root / "gt.txt")
-    return images, root / "gt.txt"
+    return write_revisit(tmp_path_factory.mktemp("revisit"), PLACES)
 
 
 def _deterministic(csv_path: Path) -> list[dict]:

@@ -5,18 +5,17 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import textured_image
+from conftest import write_revisit
 from loopclosure.cli import _register_commands, app
 from loopclosure.errors import ConfigError
 from loopclosure.evaluation.analysis import (ContinuitySettings, continuity, cumulative_histogram, distinctiveness,
                                              tsne_embedding)
 from loopclosure.evaluation.grid import AutoRange, GridPoint, auto_t_nn, count_locations, expand_grid, parse_param
-from loopclosure.evaluation.groundtruth import GroundTruth, write_loops_txt
+from loopclosure.evaluation.groundtruth import GroundTruth
 from loopclosure.evaluation.oracle import OracleProposer
 from loopclosure.evaluation.sweep import FAILURES_FILE, run_grid_point, run_points, write_report
 
@@ -26,20 +25,8 @@ SIZE = (180, 240)
 
 @pytest.fixture(scope="module")
 def revisit(tmp_path_factory) -> tuple[Path, Path]:
-    """Eight places seen twice (the second time shifted by a few pixels), and its ground truth."""
-    root = tmp_path_factory.mktemp("revisit")
-    images = root / "images"
-    images.mkdir()
-    for k in range(2 * PLACES):
-        img = textured_image(k % PLACES, SIZE)
-        if k >= PLACES:
-            img = np.roll(img, 4, axis=1)
-        cv2.imwrite(str(images / f"{k:03d}.png"), img)
-    rows = [[] for _ in range(2 * PLACES)]
-    for k in range(PLACES):
-        rows[PLACES + k] = [k]
-    write_loops_txt(GroundTruth.from_rows(rows, 2 * PLACES), root / "gt.txt")
-    return images, root / "gt.txt"
+    """Six places seen twice (the second time shifted by a few pixels), and its ground truth."""
+    return write_revisit(tmp_path_factory.mktemp("revisit"), PLACES, SIZE)
 
 
 def test_param_syntax():

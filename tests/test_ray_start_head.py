@@ -18,15 +18,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import cv2
-import numpy as np
 import pytest
 
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'loopclosure[ray]')")
 
-from conftest import textured_image  # noqa: E402
+from conftest import write_revisit  # noqa: E402
 from loopclosure.evaluation.grid import expand_grid  # noqa: E402
-from loopclosure.evaluation.groundtruth import GroundTruth, write_loops_txt  # noqa: E402
 from loopclosure.evaluation.sweep import run_points, write_results  # noqa: E402
 
 pytestmark = pytest.mark.slow
@@ -101,17 +98,7 @@ def head(tmp_path_factory):
 @pytest.fixture(scope="module")
 def revisit(tmp_path_factory) -> tuple[Path, Path]:
     """Six places seen twice (shifted by a few pixels the second time) and the ground truth."""
-    root = tmp_path_factory.mktemp("revisit")
-    images = root / "images"
-    images.mkdir()
-    for k in range(2 * PLACES):
-        img = textured_image(k % PLACES)
-        cv2.imwrite(str(images / f"{k:03d}.png"), np.roll(img, 4, axis=1) if k >= PLACES else img)
-    rows = [[] for _ in range(2 * PLACES)]
-    for k in range(PLACES):
-        rows[PLACES + k] = [k]
-    write_loops_txt(GroundTruth.from_rows(rows, 2 * PLACES), root / "gt.txt")
-    return images, root / "gt.txt"
+    return write_revisit(tmp_path_factory.mktemp("revisit"), PLACES)
 
 
 def sweep(revisit, out: Path, address: str, env: dict[str, str]) -> subprocess.CompletedProcess:

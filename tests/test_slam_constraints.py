@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from loopclosure_slam.constraints import LoopConstraint, adjoint, point_to_plane_hessian, skew
+from loopclosure_slam.constraints import LoopConstraint, adjoint, point_to_plane_hessian
 from loopclosure_slam.epipolar import camera_motion
 from loopclosure_slam.geometry import (align_rigid, ate_rmse, change_frame, invert, make_pose, orthonormalize,
                                        pose_error, relative, transform_points)

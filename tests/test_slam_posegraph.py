@@ -8,7 +8,7 @@ import pytest
 from gtsam.symbol_shorthand import X
 
 from loopclosure_slam.constraints import LoopConstraint
-from loopclosure_slam.geometry import ate_rmse, invert, make_pose, relative
+from loopclosure_slam.geometry import ate_rmse, make_pose, relative
 from loopclosure_slam.posegraph import (KERNELS, PoseGraph, RobustKernel, m_estimator, odometry_noise,
                                         robust_noise)
 

@@ -200,8 +200,6 @@ def _ground(world: World, bank: TextureBank, camera: Camera, x: float, y: float,
             ray_scale: np.ndarray, yn: np.ndarray, gray: np.ndarray, labels: np.ndarray, depth: np.ndarray,
             tint: np.ndarray | None) -> None:
     """Road, sidewalk, curbs and lane markings below the horizon (walls are drawn over them after)."""
-    import cv2
-
     if yn.size == 0:
         return
     p = world.params
