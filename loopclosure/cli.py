@@ -47,7 +47,8 @@ def check_plugins(config) -> None:
     from . import plugins
 
     for kind in ("descriptor", "features", "index", "matcher"):
-        plugins.get_spec(kind, getattr(config, kind).name)
+        choice = getattr(config, kind)
+        plugins.check_options(kind, choice.name, **choice.options)
 
 
 @contextmanager

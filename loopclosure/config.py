@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .errors import ConfigError
 
@@ -17,7 +17,7 @@ class _Section(BaseModel):
 
 
 class DetectorConfig(_Section):
-    """Thresholds of the HTMap detector, with HTMap's defaults where it has them."""
+    """Thresholds of the detector; where a default differs from HTMap's, the htmap preset restores it."""
 
     t_nn: float | Literal["auto", "descriptor"] = Field(
         "auto", description="new-location distance threshold: a number; auto: measured on the sequence's first "
@@ -70,6 +70,19 @@ class DetectorConfig(_Section):
         "diagonal (1.9 px at 512x384, 0.6 px at 160x120)")
     flat: bool = Field(False, description="search every past image, without locations (a baseline)")
     seed: int = Field(0, description="seed of RANSAC and every random choice")
+
+    @field_validator("t_nn", mode="before")
+    @classmethod
+    def _t_nn_word_or_number(cls, value: Any) -> Any:
+        # one message for the three spellings, instead of one per member of the union
+        if isinstance(value, str) and value not in ("auto", "descriptor"):
+            try:
+                value = float(value)
+            except ValueError:
+                raise ValueError(f"a positive number, 'auto' or 'descriptor', not {value!r}") from None
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and value <= 0:
+            raise ValueError(f"a positive number, 'auto' or 'descriptor', not {value!r}")
+        return value
 
 
 class PluginChoice(_Section):

@@ -142,6 +142,23 @@ def create(kind: str, name: str, **options: Any) -> Any:
         raise PluginError(f"{kind} plugin {name!r} failed to start: {type(exc).__name__}: {exc}") from exc
 
 
+def check_options(kind: str, name: str, **options: Any) -> None:
+    """A ``PluginError`` when the plugin's factory cannot take these options (nothing is built).
+
+    A factory that takes ``**options`` accepts any name here; building it still checks them."""
+    import inspect
+
+    spec = get_spec(kind, name)
+    try:
+        signature = inspect.signature(spec.factory)
+    except (TypeError, ValueError):  # a builtin or C factory: nothing to inspect
+        return
+    try:
+        signature.bind(**options)
+    except TypeError as exc:
+        raise PluginError(f"{kind} plugin {name!r} rejected its options {sorted(options)}: {exc}") from None
+
+
 def register_commands(cli) -> None:
     """Let plugins add commands to the command line."""
     load().hook.register_commands(cli=cli)
