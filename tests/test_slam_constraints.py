@@ -123,6 +123,12 @@ def test_camera_motion_needs_correspondences():
     assert camera_motion(np.zeros((5, 2)), np.zeros((5, 2)), KITTI_K) is None
 
 
+def test_camera_motion_of_points_that_did_not_move_is_none_not_an_error():
+    """The five-point solver has no root when every point matches itself (OpenCV raises there)."""
+    points = np.random.default_rng(0).uniform(0, 500, (20, 2))
+    assert camera_motion(points, points.copy(), KITTI_K) is None
+
+
 def test_orthonormalize_repairs_rounded_rotations():
     R = Rotation.from_euler("z", 30, degrees=True).as_matrix()
     T = make_pose(np.round(R, 5), [1, 2, 3])
