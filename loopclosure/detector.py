@@ -244,8 +244,9 @@ class LoopDetector:
         best: tuple[int, Verification] | None = None
         loop = None
         weakest = p.t_inliers if self.consistency is None else self.consistency.weak_inliers
-        for image in candidates:
-            # a pair with fewer matches than a loop needs inliers is not worth a RANSAC (0 inliers)
+        for rank, image in enumerate(candidates):
+            # the first candidate's inliers are always counted (the PR curve of a run sweeps t_inliers
+            # over them); a further one with fewer matches than a loop needs inliers is not worth a RANSAC
             other = self.image_cameras[image]
             geometry = p.geometry
             if geometry == "auto":
@@ -253,7 +254,7 @@ class LoopDetector:
             v = verify_epipolar(feats, self.image_features[image], self.matcher, p.ratio, threshold,
                                 seed=p.seed * 1_000_003 + frame.index, geometry=geometry,
                                 cameras=(camera, prior if other is None else other),
-                                min_matches=weakest)
+                                min_matches=weakest if rank else None)
             if best is None or v.inliers > best[1].inliers:
                 best = (image, v)
             if (v.inliers >= p.t_inliers if self.consistency is None

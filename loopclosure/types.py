@@ -58,7 +58,7 @@ class FrameResult:
     location: int | None
     loop: LoopClosure | None = None
     candidate: int | None = None  # the image the filter proposed, verified or not
-    candidate_inliers: int = 0  # 0 also when the pair had fewer matches than a loop needs inliers
+    candidate_inliers: int = 0
     candidate_locations: list[int] = field(default_factory=list)
     new_location: bool = False
     skipped: str | None = None  # reason, when the frame could not be used
