@@ -15,7 +15,8 @@ class ImageDescriptors:
     """Every mapped image's global descriptor and location, in growing arrays, for nearest-image distances.
 
     Euclidean and cosine distances to all rows are one matrix-vector product (float32, norms kept
-    per row): under a millisecond for 20,000 images of 128 dimensions. ``einsum`` computes it in
+    per row): under a millisecond for 20,000 images of 128 dimensions; chi-squared (PHOG's 1260
+    dimensions) about 50 ms there. ``einsum`` computes it in
     this thread; a BLAS ``@`` spreads a product this small over threads that wait on each other
     (ten times slower on a busy 2-core machine).
     """
@@ -37,7 +38,9 @@ class ImageDescriptors:
             self._sq = np.resize(self._sq, capacity)
             self.location = np.resize(self.location, capacity)
         self._rows[self.n] = g
-        self._sq[self.n] = float(self._rows[self.n] @ self._rows[self.n])
+        # Euclidean and cosine keep each row's squared norm, chi-squared its sum (see _chi2)
+        row = self._rows[self.n]
+        self._sq[self.n] = float(row.sum()) if self.metric == "chi2" else float(row @ row)
         self.location[self.n] = location
         self.n += 1
 
@@ -51,7 +54,24 @@ class ImageDescriptors:
             with np.errstate(divide="ignore", invalid="ignore"):
                 dots = np.einsum("ij,j->i", rows, q)
                 return 1.0 - np.where(norms > 0, dots / np.where(norms > 0, norms, 1.0), 0.0)
+        if self.metric == "chi2":
+            return self._chi2(q, n)
         return distance(self.metric, g, rows)
+
+    def _chi2(self, q: np.ndarray, n: int, chunk: int = 2048) -> np.ndarray:
+        """Chi-squared from ``q`` to the first ``n`` rows, exactly, in float32.
+
+        sum (a-b)^2 / (a+b) = sum a + sum b - 4 sum ab / (a+b), and only the bins where q is
+        non-zero have a cross term: about half of PHOG's 1260, so the work is a gather and three
+        operations on those columns (50 ms at 20,000 images instead of a second in float64).
+        """
+        bins = np.flatnonzero(q > 0)
+        qb = q[bins]
+        cross = np.empty(n, dtype=np.float32)
+        for start in range(0, n, chunk):
+            r = self._rows[start:min(n, start + chunk)][:, bins]
+            cross[start:start + len(r)] = (r * qb / (r + qb)).sum(axis=1)
+        return np.maximum(self._sq[:n] + float(q.sum()) - 4.0 * cross, 0.0).astype(np.float64)
 
 
 @dataclass

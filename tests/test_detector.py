@@ -125,6 +125,21 @@ def test_nearest_image_proposals_compare_with_the_old_enough_members():
     np.testing.assert_allclose(m.images.distances(g, 4), [9.5, 5.5, 3.5, 0.5], rtol=1e-6)
 
 
+def test_nearest_image_chi_squared_equals_the_exact_distance():
+    from loopclosure.distances import chi2
+    from loopclosure.locations import ImageDescriptors
+
+    rng = np.random.default_rng(4)
+    rows = rng.random((300, 60)) * (rng.random((300, 60)) < 0.5)  # histograms with empty bins
+    rows /= rows.sum(axis=1, keepdims=True)
+    images = ImageDescriptors("chi2")
+    for k, row in enumerate(rows):
+        images.append(row, k // 10)
+    for q in (rows[7], rows[123], np.full(60, 1 / 60)):
+        np.testing.assert_allclose(images.distances(q, 300), chi2(q, rows), atol=1e-5)
+        np.testing.assert_allclose(images.distances(q, 40), chi2(q, rows[:40]), atol=1e-5)
+
+
 def test_max_proposals_bounds_the_locations_searched():
     frames, positions = panorama_sequence()
     # without temporal consistency: a tracked revisit's locations are searched on top of the proposals
