@@ -1,12 +1,12 @@
 """loopclosure: hierarchical visual loop closure (HTMap) with pluggable global descriptors."""
 
 from .hookspecs import hookimpl
-from .types import BinaryIndex, Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LoopClosure, Matcher
+from .types import BinaryIndex, Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LocalIndex, LoopClosure, Matcher
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "hookimpl", "BinaryIndex", "Features", "Frame", "FrameResult", "GlobalDescriptor", "LocalFeatures",
+    "hookimpl", "BinaryIndex", "LocalIndex", "Features", "Frame", "FrameResult", "GlobalDescriptor", "LocalFeatures",
     "LoopClosure", "Matcher", "LoopDetector", "Config", "load_config", "write_config", "__version__",
 ]
 

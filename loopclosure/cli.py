@@ -48,7 +48,8 @@ def check_plugins(config) -> None:
 
     for kind in ("descriptor", "features", "index", "matcher"):
         choice = getattr(config, kind)
-        plugins.check_options(kind, choice.name, **choice.options)
+        if choice.name != "auto":  # auto is resolved by the features' kind when the detector is built
+            plugins.check_options(kind, choice.name, **choice.options)
 
 
 @contextmanager

@@ -29,10 +29,15 @@ class DetectorConfig(_Section):
         "active one, and those of a tracked revisit or followed belief), so the search per frame stops growing "
         "with the map; None: every location above t_llc (HTMap)")
     ratio: float = Field(0.8, gt=0, le=1, description="nearest-neighbour ratio test")
-    t_inliers: int = Field(45, ge=8, description="epipolar inliers that accept a loop on one frame's evidence (HTMap)")
+    t_inliers: int | None = Field(
+        None, ge=8, description="epipolar inliers that accept a loop on one frame's evidence; None: the features "
+        "plugin's (ORB and FAST: 45, HTMap's)")
+    consistency: bool = Field(
+        True, description="also accept weaker matches (t_inliers_weak) when consecutive frames agree on the place; "
+        "false: every loop needs t_inliers (HTMap)")
     t_inliers_weak: int | None = Field(
-        20, ge=8, description="fewer inliers, down to this many, accept a loop when recent frames agree on the "
-        "place (see min_agreeing); None: every loop needs t_inliers (HTMap)")
+        None, ge=8, description="fewer inliers, down to this many, accept a loop when recent frames agree on the "
+        "place (see min_agreeing); None: the features plugin's (ORB and FAST: 20)")
     min_agreeing: int = Field(
         3, ge=1, description="consecutive frames whose weak matches agree on one place before the last is "
         "accepted; a weak match continuing an accepted loop needs no more")
@@ -97,8 +102,9 @@ class Config(_Section):
 
     descriptor: PluginChoice = PluginChoice(name="phog")
     features: PluginChoice = PluginChoice(name="orb")
-    index: PluginChoice = PluginChoice(name="obindex-ivf")
-    matcher: PluginChoice = PluginChoice(name="bruteforce")
+    # auto: the features' kind decides (binary: obindex-ivf and bruteforce; float: float-index and mutual-nn)
+    index: PluginChoice = PluginChoice(name="auto")
+    matcher: PluginChoice = PluginChoice(name="auto")
     detector: DetectorConfig = DetectorConfig()
 
 

@@ -17,7 +17,7 @@ from .errors import PluginError
 from .io import to_gray, to_uint8
 from .locations import LocationMap
 from .recent import RECENT_SECONDS, RecentWindow
-from .types import BinaryIndex, Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LoopClosure, Matcher
+from .types import Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LocalIndex, LoopClosure, Matcher
 from .verify import Verification, epipolar_threshold, prior_camera, verify_epipolar
 
 STAGES = ("descriptor", "features", "proposals", "search", "filter", "verification", "update")
@@ -51,13 +51,37 @@ def _check_descriptor(g: np.ndarray, plugin: GlobalDescriptor, frame: Frame) -> 
 
 
 def _check_features(f: Features, plugin: LocalFeatures, frame: Frame) -> Features:
-    if (not isinstance(f, Features) or f.descriptors.dtype != np.uint8 or f.descriptors.ndim != 2
+    dtype = np.uint8 if plugin.descriptor_kind == "binary" else np.float32
+    if (not isinstance(f, Features) or f.descriptors.dtype != dtype or f.descriptors.ndim != 2
             or f.points.shape != (f.descriptors.shape[0], 2)):
         raise PluginError(
             f"features plugin {plugin.name!r} broke its contract on frame {frame.name or frame.index}: "
-            "expected Features with N x 2 points and N x bytes uint8 descriptors"
+            f"expected Features with N x 2 points and N x D {np.dtype(dtype).name} descriptors "
+            f"({plugin.descriptor_kind})"
         )
+    if f.size is None:
+        f.size = (int(frame.image.shape[1]), int(frame.image.shape[0]))
     return f
+
+
+# what "auto" means for the index and the matcher, by the kind of the features' descriptors
+AUTO_PLUGINS = {"index": {"binary": "obindex-ivf", "float": "float-index"},
+                "matcher": {"binary": "bruteforce", "float": "mutual-nn"}}
+
+
+def resolve_plugin_name(kind: str, name: str, descriptor_kind: str) -> str:
+    """The plugin a configured name stands for: itself, or for ``auto`` the one that fits the features."""
+    return AUTO_PLUGINS[kind][descriptor_kind] if name == "auto" else name
+
+
+def _check_kinds(features: LocalFeatures, matcher: Matcher, index) -> None:
+    for what, plugin in (("matcher", matcher), ("index", index)):
+        if features.descriptor_kind not in plugin.descriptor_kinds:
+            raise PluginError(
+                f"{what} plugin {getattr(plugin, 'name', type(plugin).__name__)!r} takes "
+                f"{'/'.join(plugin.descriptor_kinds)} descriptors but features plugin {features.name!r} gives "
+                f"{features.descriptor_kind} ones; set {what}.name to auto or to one for {features.descriptor_kind} "
+                "descriptors (loopclosure plugins)")
 
 
 class LoopDetector:
@@ -77,8 +101,11 @@ class LoopDetector:
         c = self.config
         self.descriptor: GlobalDescriptor = descriptor or plugins.create("descriptor", c.descriptor.name, **c.descriptor.options)
         self.features: LocalFeatures = features or plugins.create("features", c.features.name, **c.features.options)
-        self.matcher: Matcher = matcher or plugins.create("matcher", c.matcher.name, **c.matcher.options)
-        self._index_spec = plugins.get_spec("index", c.index.name)
+        kind = self.features.descriptor_kind
+        self.matcher: Matcher = matcher or plugins.create(
+            "matcher", resolve_plugin_name("matcher", c.matcher.name, kind), **c.matcher.options)
+        self._index_spec = plugins.get_spec("index", resolve_plugin_name("index", c.index.name, kind))
+        _check_kinds(self.features, self.matcher, self._new_index())
         self.params = c.detector
         self.calibration = None
         if self.params.t_nn == "auto":
@@ -90,8 +117,10 @@ class LoopDetector:
                                self.params.location_distance)
         self.filter = BayesFilter(sigma=self.params.filter_sigma)
         p = self.params
-        self.consistency = None if p.t_inliers_weak is None or p.t_inliers_weak >= p.t_inliers else \
-            LoopConsistency(p.t_inliers_weak, p.min_agreeing, p.consistency_radius, p.consistency_gap)
+        self.t_inliers = p.t_inliers if p.t_inliers is not None else int(self.features.default_t_inliers)
+        weak = p.t_inliers_weak if p.t_inliers_weak is not None else int(self.features.default_t_inliers_weak)
+        self.consistency = None if not p.consistency or weak >= self.t_inliers else \
+            LoopConsistency(weak, p.min_agreeing, p.consistency_radius, p.consistency_gap)
         self.active: int | None = None
         self.frame_ids: list[int] = []  # the caller's frame index of each mapped image
         self.image_features: list[Features] = []
@@ -100,7 +129,7 @@ class LoopDetector:
         self._next_index = 0
         self.session_start = 0  # first image of the current session; earlier sessions are never "recent"
 
-    def _new_index(self) -> BinaryIndex:
+    def _new_index(self) -> LocalIndex:
         return plugins.create("index", self._index_spec.name, **self.config.index.options)
 
     def __len__(self) -> int:
@@ -243,7 +272,7 @@ class LoopDetector:
         camera = prior if frame.camera is None else np.asarray(frame.camera, dtype=np.float64)
         best: tuple[int, Verification] | None = None
         loop = None
-        weakest = p.t_inliers if self.consistency is None else self.consistency.weak_inliers
+        weakest = self.t_inliers if self.consistency is None else self.consistency.weak_inliers
         for rank, image in enumerate(candidates):
             # the first candidate's inliers are always counted (the PR curve of a run sweeps t_inliers
             # over them); a further one with fewer matches than a loop needs inliers is not worth a RANSAC
@@ -257,8 +286,8 @@ class LoopDetector:
                                 min_matches=weakest if rank else None)
             if best is None or v.inliers > best[1].inliers:
                 best = (image, v)
-            if (v.inliers >= p.t_inliers if self.consistency is None
-                    else self.consistency.accepts(frame.index, image, v.inliers, p.t_inliers)):
+            if (v.inliers >= self.t_inliers if self.consistency is None
+                    else self.consistency.accepts(frame.index, image, v.inliers, self.t_inliers)):
                 best = (image, v)
                 loop = LoopClosure(frame.index, self.frame_ids[image], v.inliers,
                                    float(self.filter.belief[image]), v.query_points, v.match_points)

@@ -29,7 +29,7 @@ def register_features(register: Register) -> None:
 
 @hookspec
 def register_indexes(register: Register) -> None:
-    """Register per-location binary indexes: factories returning a ``BinaryIndex``."""
+    """Register per-location indexes of local descriptors: factories returning a ``LocalIndex``."""
 
 
 @hookspec

@@ -8,7 +8,7 @@ from typing import Callable, Literal
 import numpy as np
 
 from .distances import distance, minmax
-from .types import BinaryIndex, Metric
+from .types import LocalIndex, Metric
 
 
 class ImageDescriptors:
@@ -80,7 +80,7 @@ class Location:
 
     id: int
     descriptor: np.ndarray
-    index: BinaryIndex
+    index: LocalIndex
     images: list[int] = field(default_factory=list)
     descriptor_sum: np.ndarray | None = None  # for the "members" update rule
 
@@ -88,7 +88,7 @@ class Location:
 class LocationMap:
     """Locations, the image -> location assignment, and an undirected graph of linked locations."""
 
-    def __init__(self, metric: Metric, new_index: Callable[[], BinaryIndex],
+    def __init__(self, metric: Metric, new_index: Callable[[], LocalIndex],
                  update: Literal["pairwise", "members"] = "pairwise",
                  compare: Literal["descriptor", "nearest_image"] = "descriptor") -> None:
         self.metric = metric

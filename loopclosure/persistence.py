@@ -7,10 +7,12 @@ member) holding a JSON manifest and the arrays below. Format version 1:
   distribution, version), the descriptor's dimension and metric, counts, the run's own
   per-frame records (``records``, optional) and free ``extra`` data;
 - ``frame_ids`` (n,), ``image_location`` (n,), ``image_descriptors`` (n, dim),
-  ``feature_offsets`` (n+1,), ``feature_points`` (N, 2), ``feature_descriptors`` (N, bytes);
+  ``feature_offsets`` (n+1,), ``feature_points`` (N, 2), ``feature_descriptors`` (N, bytes) uint8
+  for binary features or (N, dim) float32 for float ones;
 - ``location_descriptors`` (L, dim), ``location_sums`` (L, dim), ``links`` (E, 2);
 - ``belief`` (n,), ``scalars`` = [active or -1, next frame index, session start];
-- optional (absent from older maps): ``image_cameras`` (n, 3, 3) each image's intrinsics (NaN
+- optional (absent from older maps): ``feature_scores`` (N,) where the features plugin gives
+  them, ``image_sizes`` (n, 2) width and height, ``image_cameras`` (n, 3, 3) each image's intrinsics (NaN
   where the source gave none), ``image_timestamps`` (n,) seconds (NaN where unknown), and the
   manifest's ``consistency``, the recent loop hypotheses as [frame, image, inliers, accepted].
 
@@ -39,13 +41,18 @@ FORMAT = "loopclosure-map"
 VERSION = 1
 
 
-def _plugin_versions(config: Config) -> dict[str, dict[str, str]]:
+def _plugin_versions(names: dict[str, str]) -> dict[str, dict[str, str]]:
+    """Name, distribution and version of the plugins by kind (names as the detector resolved them)."""
     out = {}
-    for kind, choice in (("descriptor", config.descriptor), ("features", config.features),
-                         ("index", config.index), ("matcher", config.matcher)):
-        spec = plugins.get_spec(kind, choice.name)
+    for kind, name in names.items():
+        spec = plugins.get_spec(kind, name)
         out[kind] = {"name": spec.name, "distribution": spec.distribution, "version": spec.version}
     return out
+
+
+def _names(detector) -> dict[str, str]:
+    return {"descriptor": detector.config.descriptor.name, "features": detector.config.features.name,
+            "index": detector._index_spec.name, "matcher": detector.matcher.name}
 
 
 def save_map(detector, path: str | Path, records: list[dict] | None = None, extra: dict | None = None) -> None:
@@ -57,11 +64,13 @@ def save_map(detector, path: str | Path, records: list[dict] | None = None, extr
     offsets = np.zeros(n + 1, dtype=np.int64)
     offsets[1:] = np.cumsum([len(f) for f in feats]) if n else []
     nbytes = next((f.descriptors.shape[1] for f in feats if len(f)), 32)
+    dtype = np.float32 if d.features.descriptor_kind == "float" else np.uint8
+    scored = n > 0 and all(f.scores is not None for f in feats)
     locs = d.map.locations
     manifest = {
         "format": FORMAT, "version": VERSION,
         "config": json.loads(d.config.model_dump_json()),
-        "plugins": _plugin_versions(d.config),
+        "plugins": _plugin_versions(_names(d)),
         "descriptor": {"dim": dim, "metric": d.descriptor.metric},
         "images": n, "locations": len(locs),
         "location_images": [list(map(int, loc.images)) for loc in locs],
@@ -76,14 +85,16 @@ def save_map(detector, path: str | Path, records: list[dict] | None = None, extr
         "image_descriptors": np.asarray(d.image_descriptors, dtype=np.float64).reshape(n, dim),
         "feature_offsets": offsets,
         "feature_points": np.concatenate([f.points for f in feats]).astype(np.float32) if n else np.zeros((0, 2), np.float32),
-        "feature_descriptors": (np.concatenate([f.descriptors for f in feats]).astype(np.uint8) if n
-                                else np.zeros((0, nbytes), np.uint8)),
+        "feature_descriptors": (np.concatenate([f.descriptors for f in feats]).astype(dtype) if n
+                                else np.zeros((0, nbytes), dtype)),
         "location_descriptors": np.asarray([loc.descriptor for loc in locs], dtype=np.float64).reshape(len(locs), dim),
         "location_sums": np.asarray([loc.descriptor_sum for loc in locs], dtype=np.float64).reshape(len(locs), dim),
         "links": np.asarray(sorted((a, b) for a, bs in d.map.links.items() for b in bs if a < b),
                             dtype=np.int64).reshape(-1, 2),
         "belief": d.filter.belief.astype(np.float64),
         "scalars": np.asarray([-1 if d.active is None else d.active, d._next_index, d.session_start], dtype=np.int64),
+        **({"feature_scores": np.concatenate([f.scores for f in feats]).astype(np.float32)} if scored else {}),
+        "image_sizes": np.asarray([f.size or (0, 0) for f in feats], dtype=np.int64).reshape(n, 2),
         "image_cameras": np.asarray([np.full((3, 3), np.nan) if k is None else k for k in d.image_cameras],
                                     dtype=np.float64).reshape(n, 3, 3),
         "image_timestamps": np.asarray(d.recent.stamps, dtype=np.float64).reshape(n),
@@ -123,7 +134,7 @@ def read_map(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
 
 def check_compatible(manifest: dict, config: Config, path: Path | str) -> None:
     """A map must be used with the plugins it was built with (names and versions)."""
-    wanted = _plugin_versions(config)
+    wanted = _plugin_versions({"descriptor": config.descriptor.name, "features": config.features.name})
     for kind in ("descriptor", "features"):
         have = manifest["plugins"].get(kind, {})
         want = wanted[kind]
@@ -160,8 +171,11 @@ def _restore(det, manifest: dict, a: dict[str, np.ndarray]) -> None:
     offsets = a["feature_offsets"]
     image_location = a["image_location"].tolist()
     for image, loc_id in enumerate(image_location):
-        feats = Features(a["feature_points"][offsets[image]:offsets[image + 1]].copy(),
-                         a["feature_descriptors"][offsets[image]:offsets[image + 1]].copy())
+        part = slice(offsets[image], offsets[image + 1])
+        size = tuple(int(v) for v in a["image_sizes"][image]) if "image_sizes" in a else None
+        feats = Features(a["feature_points"][part].copy(), a["feature_descriptors"][part].copy(),
+                         a["feature_scores"][part].copy() if "feature_scores" in a else None,
+                         size if size and size[0] > 0 else None)
         loc = m.locations[loc_id]
         loc.images.append(image)
         loc.index.add(image, feats.descriptors)  # rebuilds the derived index, in the original order

@@ -8,6 +8,9 @@ from typing import Literal, Protocol, Sequence, runtime_checkable
 import numpy as np
 
 Metric = Literal["chi2", "euclidean", "cosine"]
+# binary: uint8 rows of bits, compared by Hamming distance (ORB, BRIEF, ...); float: float32
+# unit vectors, compared by inner product (learned features such as XFeat)
+DescriptorKind = Literal["binary", "float"]
 
 
 @dataclass
@@ -29,13 +32,24 @@ class Frame:
 
 @dataclass
 class Features:
-    """Local keypoints (N x 2 pixel coordinates) and their binary descriptors (N x bytes, uint8)."""
+    """Local keypoints (N x 2 pixel coordinates) and their descriptors.
+
+    ``descriptors`` are binary (N x bytes, uint8) or float (N x dim, float32, unit length), as the
+    features plugin's ``descriptor_kind`` says. ``scores`` are the keypoints' detection scores
+    where the plugin gives them; ``size`` is the (width, height) of the image they come from.
+    """
 
     points: np.ndarray
     descriptors: np.ndarray
+    scores: np.ndarray | None = None
+    size: tuple[int, int] | None = None
 
     def __len__(self) -> int:
         return int(self.descriptors.shape[0])
+
+    @property
+    def kind(self) -> DescriptorKind:
+        return "float" if np.issubdtype(self.descriptors.dtype, np.floating) else "binary"
 
 
 @dataclass
@@ -85,18 +99,29 @@ class GlobalDescriptor(Protocol):
 
 @runtime_checkable
 class LocalFeatures(Protocol):
-    """Keypoints and binary descriptors of one grey image."""
+    """Keypoints and descriptors of grey images, and the inlier counts that verify a loop with them."""
 
     name: str
+    descriptor_kind: DescriptorKind
+    # epipolar inliers that accept a loop alone, and with agreeing frames (loopclosure.consistency):
+    # they depend on how many good matches the features give a true pair
+    default_t_inliers: int
+    default_t_inliers_weak: int
 
     def extract(self, gray: np.ndarray) -> Features:
-        """Return the keypoints and binary descriptors of a uint8 grey image."""
+        """Return the keypoints and descriptors of a uint8 grey image."""
+        ...
+
+    def extract_batch(self, grays: Sequence[np.ndarray]) -> list[Features]:
+        """Return the keypoints and descriptors of several images (a batch where the model allows one)."""
         ...
 
 
 @runtime_checkable
-class BinaryIndex(Protocol):
-    """An incremental index of the binary descriptors of the images of one location."""
+class LocalIndex(Protocol):
+    """An incremental index of the local descriptors of the images of one location."""
+
+    descriptor_kinds: tuple[DescriptorKind, ...]  # what it can index
 
     def add(self, image: int, descriptors: np.ndarray) -> None:
         """Add the descriptors of one image."""
@@ -111,12 +136,16 @@ class BinaryIndex(Protocol):
         ...
 
 
+BinaryIndex = LocalIndex  # the name of the contract when every index was binary
+
+
 @runtime_checkable
 class Matcher(Protocol):
-    """Pairwise descriptor matching used by geometric verification."""
+    """Pairwise matching of two images' features, used by geometric verification."""
 
     name: str
+    descriptor_kinds: tuple[DescriptorKind, ...]  # what it can match
 
-    def match(self, query: np.ndarray, train: np.ndarray, ratio: float) -> np.ndarray:
-        """Return (M x 2) index pairs (query row, train row) that pass the ratio test."""
+    def match(self, query: Features, train: Features, ratio: float) -> np.ndarray:
+        """Return (M x 2) index pairs (query keypoint, train keypoint) that pass the ratio test."""
         ...

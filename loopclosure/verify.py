@@ -78,7 +78,7 @@ def verify_epipolar(query: Features, match: Features, matcher: Matcher, ratio: f
 
     if len(query) < MIN_MATCHES or len(match) < MIN_MATCHES:
         return _empty()
-    pairs = matcher.match(query.descriptors, match.descriptors, ratio)
+    pairs = matcher.match(query, match, ratio)
     if len(pairs) < max(MIN_MATCHES, min_matches or 0):
         return _empty()
     p1 = query.points[pairs[:, 0]].astype(np.float32)

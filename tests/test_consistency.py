@@ -79,7 +79,7 @@ def rtabmap_loops(samples, overrides):
 
 def test_consistency_closes_weak_real_loops_without_false_ones(rtabmap_samples):
     """On the real indoor sequence, accepting agreeing weak matches adds true loops and no false one."""
-    alone, wrong_alone = rtabmap_loops(rtabmap_samples, ["t_inliers_weak=null"])
+    alone, wrong_alone = rtabmap_loops(rtabmap_samples, ["consistency=false"])
     agreeing, wrong = rtabmap_loops(rtabmap_samples, [])
     assert not wrong and not wrong_alone
     assert agreeing >= alone + 3, (alone, agreeing)

@@ -72,7 +72,7 @@ def test_the_calibrated_map_does_not_depend_on_the_descriptor_units():
     frames, _ = panorama_sequence()
     maps = []
     for scale in (1.0, 1000.0):
-        det = LoopDetector(load_config(None, ["recent_window=10", "t_inliers_weak=null", "t_inliers=1000"]),
+        det = LoopDetector(load_config(None, ["recent_window=10", "consistency=false", "t_inliers=1000"]),
                            descriptor=ScaledDescriptor(scale))
         maps.append([det.process(f).location for f in frames])
         assert det.t_nn == pytest.approx(det.calibration.value)

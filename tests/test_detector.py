@@ -144,7 +144,7 @@ def test_max_proposals_bounds_the_locations_searched():
     frames, positions = panorama_sequence()
     # without temporal consistency: a tracked revisit's locations are searched on top of the proposals
     capped = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=2,
-                                 t_inliers_weak="null"))
+                                 consistency="false"))
     results = [capped.process(img) for img in frames]
     assert len(capped.map) > 5
     assert max(len(r.candidate_locations) for r in results) <= 3  # two most similar, plus the active one
@@ -203,14 +203,14 @@ REVISITS = 20  # panorama_sequence(): 40 frames out, 20 back
 
 
 def test_following_the_belief_keeps_tracking_a_revisit_the_descriptor_does_not_propose():
-    alone = revisit_loops_with_an_uninformative_descriptor(t_inliers_weak="null")
-    followed = revisit_loops_with_an_uninformative_descriptor(t_inliers_weak="null", follow_belief=5)
+    alone = revisit_loops_with_an_uninformative_descriptor(consistency="false")
+    followed = revisit_loops_with_an_uninformative_descriptor(consistency="false", follow_belief=5)
     assert followed >= 0.8 * REVISITS and followed >= 2 * alone, (alone, followed)
 
 
 def test_a_verified_revisit_is_searched_where_it_goes_on():
     """After a loop, the locations just after its match are searched next frame (consistency's window)."""
-    alone = revisit_loops_with_an_uninformative_descriptor(t_inliers_weak="null")
+    alone = revisit_loops_with_an_uninformative_descriptor(consistency="false")
     tracked = revisit_loops_with_an_uninformative_descriptor()
     assert tracked >= 0.8 * REVISITS and tracked >= 2 * alone, (alone, tracked)
 

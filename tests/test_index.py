@@ -1,12 +1,18 @@
 import numpy as np
 
 from loopclosure import plugins
+from loopclosure.types import Features
 
 rng = np.random.default_rng(0)
 
 
 def random_descriptors(n: int) -> np.ndarray:
     return rng.integers(0, 256, (n, 32), dtype=np.uint8)
+
+
+def features(descriptors: np.ndarray) -> Features:
+    """Descriptors with keypoints anywhere: what a matcher is given."""
+    return Features(np.zeros((len(descriptors), 2), np.float32), descriptors)
 
 
 def flip_bits(d: np.ndarray, bits: int) -> np.ndarray:
@@ -50,7 +56,7 @@ def test_empty_index_and_empty_query():
 def test_bruteforce_matcher_ratio_test():
     matcher = plugins.create("matcher", "bruteforce")
     train = random_descriptors(100)
-    pairs = matcher.match(flip_bits(train[:50], 5), train, ratio=0.8)
+    pairs = matcher.match(features(flip_bits(train[:50], 5)), features(train), ratio=0.8)
     assert len(pairs) >= 48
     assert np.all(pairs[:, 0] == pairs[:, 1])
 
@@ -61,7 +67,7 @@ def test_bruteforce_matcher_finds_the_pairs_opencv_finds():
     rng = np.random.default_rng(3)
     train = random_descriptors(300)
     query = np.vstack([flip_bits(train[rng.choice(300, 150, replace=False)], 30), random_descriptors(100)])
-    pairs = plugins.create("matcher", "bruteforce", mutual=False).match(query, train, ratio=0.8)
+    pairs = plugins.create("matcher", "bruteforce", mutual=False).match(features(query), features(train), ratio=0.8)
     knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(query, train, k=2)
     expected = [(m.queryIdx, m.trainIdx) for m, n in knn if m.distance < 0.8 * n.distance]
     assert len(expected) > 100 and sorted(map(tuple, pairs.tolist())) == sorted(expected)
@@ -73,8 +79,8 @@ def test_mutual_matching_drops_one_to_many_pairs():
     train = random_descriptors(200)
     repeated = np.vstack([flip_bits(train[:1], b) for b in (2, 20, 30)])  # three copies of corner 0
     query = np.vstack([repeated, flip_bits(train[1:60], 3)])
-    plain = plugins.create("matcher", "bruteforce", mutual=False).match(query, train, ratio=0.95)
-    mutual = plugins.create("matcher", "bruteforce").match(query, train, ratio=0.95)
+    plain = plugins.create("matcher", "bruteforce", mutual=False).match(features(query), features(train), ratio=0.95)
+    mutual = plugins.create("matcher", "bruteforce").match(features(query), features(train), ratio=0.95)
     assert sum(1 for q, t in plain.tolist() if t == 0) == 3
     assert [q for q, t in mutual.tolist() if t == 0] == [0]  # the closest copy, 2 bits away
     assert {(q, t) for q, t in mutual.tolist() if t != 0} == {(q, t) for q, t in plain.tolist() if t != 0}

@@ -10,7 +10,7 @@ detector:
   max_proposals: null
   # every loop on one frame's evidence; the default also accepts weaker matches that consecutive
   # frames agree on (loopclosure.consistency)
-  t_inliers_weak: null
+  consistency: false
   # only the filter's most probable image is verified
   verify_best_scored: false
   # the fundamental matrix with a fixed 3-pixel threshold; the default scales the threshold with

@@ -56,7 +56,21 @@ def working_image(gray: np.ndarray, min_side: int) -> tuple[np.ndarray, float]:
     return cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR), scale
 
 
-class ORB:
+class _BinaryFeatures:
+    """What every binary features plugin here shares: the contract's kind, thresholds and batch call."""
+
+    descriptor_kind = "binary"
+    default_t_inliers = 45  # HTMap's
+    default_t_inliers_weak = 20  # true weak revisits give 15-40 inliers, wrong places up to ~30 (mutual matches)
+
+    def extract(self, gray: np.ndarray) -> Features:
+        raise NotImplementedError
+
+    def extract_batch(self, grays) -> list[Features]:
+        return [self.extract(g) for g in grays]  # OpenCV detectors take one image at a time
+
+
+class ORB(_BinaryFeatures):
     """OpenCV ORB: oriented FAST on an 8-level pyramid, rotated BRIEF (256 bits), adapted to the image."""
 
     name = "orb"
@@ -102,7 +116,7 @@ def _descriptor_extractor(kind: str):
     raise ValueError(f"unknown binary descriptor {kind!r}")
 
 
-class FastBinary:
+class FastBinary(_BinaryFeatures):
     """FAST corners (the strongest ``n_keypoints``) described by a 256-bit OpenCV-contrib descriptor."""
 
     def __init__(self, descriptor: str, n_keypoints: int = 1000, fast_threshold: int = 20,

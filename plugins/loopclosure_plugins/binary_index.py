@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from loopclosure import hookimpl
+from loopclosure.types import Features
 
 from .binary_postings import Postings
 
@@ -23,6 +24,8 @@ class InvertedBinaryIndex:
     Every add and search compares with every word of the location: exact, and linear in the
     location's size (``obindex-ivf`` is the sub-linear variant).
     """
+
+    descriptor_kinds = ("binary",)
 
     def __init__(self, merge_distance: int = 40, max_distance: int = 80, threads: int | None = 1) -> None:
         if merge_distance < 0 or max_distance < 1:
@@ -127,14 +130,16 @@ class BruteForceMatcher:
     """
 
     name = "bruteforce"
+    descriptor_kinds = ("binary",)
 
     def __init__(self, mutual: bool = True, threads: int | None = 1) -> None:
         set_faiss_threads(threads)
         self.mutual = mutual
 
-    def match(self, query: np.ndarray, train: np.ndarray, ratio: float) -> np.ndarray:
+    def match(self, query: Features, train: Features, ratio: float) -> np.ndarray:
         import faiss
 
+        query, train = query.descriptors, train.descriptors
         if len(query) == 0 or len(train) < 2:
             return np.zeros((0, 2), dtype=np.int64)
         query = np.ascontiguousarray(query, dtype=np.uint8)

@@ -88,6 +88,8 @@ def shared_quantizer(name: str) -> SharedQuantizer:
 class IVFBinaryIndex:
     """Merged binary words in inverted lists over shared coarse centroids, with postings and TF-IDF votes."""
 
+    descriptor_kinds = ("binary",)
+
     def __init__(self, merge_distance: int = 40, max_distance: int = 80, nprobe: int = 8,
                  centroids: str = "orb1024", threads: int | None = 1) -> None:
         if merge_distance < 0 or max_distance < 1:
