@@ -52,8 +52,10 @@ class SharedQuantizer:
         import faiss
 
         self.centroids = centroids
+        # binary centroids (uint8 codes) by Hamming distance, float ones (unit rows) by inner product
         self.nlist, self.code_size = centroids.shape
-        self.index = faiss.IndexBinaryFlat(self.code_size * 8)
+        self.index = (faiss.IndexBinaryFlat(self.code_size * 8) if centroids.dtype == np.uint8
+                      else faiss.IndexFlatIP(self.code_size))
         self.index.add(centroids)
         self._lock = threading.Lock()
         self._last: tuple[np.ndarray, int, np.ndarray, np.ndarray] | None = None
@@ -77,11 +79,11 @@ _TOKENS = itertools.count()
 _QUANTIZERS_LOCK = threading.Lock()
 
 
-def shared_quantizer(name: str) -> SharedQuantizer:
+def shared_quantizer(name: str, load=load_centroids) -> SharedQuantizer:
     """One quantizer per centroid set and process, shared by every index built with it."""
     with _QUANTIZERS_LOCK:
         if name not in _QUANTIZERS:
-            _QUANTIZERS[name] = SharedQuantizer(load_centroids(name))
+            _QUANTIZERS[name] = SharedQuantizer(load(name))
         return _QUANTIZERS[name]
 
 
