@@ -2,7 +2,7 @@
 
 A SOURCE is a folder of images (natural order) or ``NAME:PATH`` for a dataset layout,
 e.g. ``kitti:/data/kitti/sequences/00``, with loader options after ``?``:
-``nordland:/data/nordland?step=10&scale=4``. Plugins add loaders with ``register_datasets``.
+``nordland:/data/nordland?step=10&scale=4``, ``bag:run.mcap?image=/camera/image_raw``. Plugins add loaders with ``register_datasets``.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ BUILTIN: dict[str, str] = {
     "stlucia": "loopclosure.datasets.stlucia:StLucia",
     "nordland": "loopclosure.datasets.nordland:Nordland",
     "sim": "loopclosure.sim.source:open_sim",
+    "bag": "loopclosure.datasets.bag:BagSource",
 }
 
 
