@@ -134,6 +134,7 @@ def run(
     frames = open_source(source)
     if fps is not None:
         frames.fps = fps
+    position = getattr(frames, "position", None)  # e.g. a bag's time of frame i
     checkpoint = out / MAP_FILE if (checkpoint_every or resume or save_map) else None
     if resume and not (checkpoint and checkpoint.exists()):
         console().print(f"no checkpoint in {out}: starting from the first frame", highlight=False, soft_wrap=True)
@@ -156,7 +157,7 @@ def run(
 
         def on_frame(done, total, result):
             on_frame.loops += bool(result.loop)
-            bar.update(task, completed=done, info=f"loops {on_frame.loops}")
+            bar.update(task, completed=done, info=f"loops {on_frame.loops}" + (f" {position(done - 1)}" if position else ""))
             if result.skipped:
                 bar.console.print(f"[yellow]skipped frame {result.index}: {escape(result.skipped)}", soft_wrap=True)
 

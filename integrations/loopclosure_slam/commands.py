@@ -1,4 +1,4 @@
-"""``loopclosure slam SOURCE --out DIR``: the pipeline on a KITTI-layout sequence."""
+"""``loopclosure slam SOURCE --out DIR``: the pipeline on a KITTI-layout sequence or a ROS bag."""
 
 from __future__ import annotations
 
@@ -15,8 +15,11 @@ BATCH_METHODS = ("lm", "gnc", "none")
 
 
 def slam(
-    source: Path = typer.Argument(..., help="KITTI-layout sequence folder (image_0|image_2, velodyne, calib.txt)"),
+    source: str = typer.Argument(..., help="KITTI-layout sequence folder (image_0|image_2, velodyne, calib.txt), or "
+                                 "bag:PATH?image=/TOPIC&points=/TOPIC&info=/TOPIC"),
     out: Path = typer.Option(..., "--out", "-o", help="result folder to write"),
+    bag: Optional[Path] = typer.Option(None, "--bag", help="also write the result as a ROS bag: optimised nav_msgs/Path, "
+                                       "loops as visualization_msgs/MarkerArray (NAME.bag, NAME.mcap or NAME.db3)"),
     kernel: str = typer.Option("cauchy", help=f"robust kernel of loop factors: {', '.join(KERNELS)}"),
     kernel_param: Optional[float] = typer.Option(None, help="kernel parameter (whitened units) [default per kernel]"),
     batch: str = typer.Option("lm", help="final batch solve: lm, gnc or none (iSAM2 estimate only)"),
@@ -36,11 +39,15 @@ def slam(
     from loopclosure.io import check_output_folder
 
     from .constraints import RegistrationParams
-    from .kitti import open_sequence
+    from loopclosure.errors import InputError
+
     from .odometry import KeyframePolicy
     from .pipeline import SlamParams, run_sequence
+    from .sources import open_sensors
 
     check_output_folder(out)
+    if bag is not None and bag.exists():
+        raise InputError(f"--bag {bag}: already exists; choose another name or remove it")
     if kernel not in KERNELS:
         raise ConfigError(f"--kernel {kernel!r} is not one of: {', '.join(KERNELS)}")
     if batch not in BATCH_METHODS:
@@ -53,19 +60,25 @@ def slam(
                         registration=replace(RegistrationParams(), voxel_size=voxel_size, max_range=max_range),
                         kernel=kernel, kernel_param=kernel_param, local_map_keyframes=local_map, batch=batch,
                         max_range_m=max_range, max_frames=max_frames)
-    sequence = open_sequence(source)  # a bad folder is reported before any progress is drawn
+    sequence = open_sensors(source)  # a bad folder or bag is reported before any progress is drawn
+    position = getattr(sequence, "position", None)
     with progress_bar("slam") as bar:
         task = bar.add_task("frames", total=None, info="")
 
         def on_frame(done: int, total: int, info: dict) -> None:
+            where = f" {position(done - 1)}" if position else ""
             bar.update(task, completed=done, total=total,
-                       info=f"keyframes {info['keyframes']} loops {info['loops']}")
+                       info=f"keyframes {info['keyframes']} loops {info['loops']}{where}")
 
         result = run_sequence(sequence, out, params, cfg, on_frame=on_frame)
+    if bag is not None:
+        from .result_bag import write_result_bag
+
+        write_result_bag(bag, result.stamps, result.odometry, result.optimized, result.loops)
     s = result.summary
     line = (f"{s['keyframes']} keyframes, loops {s['loops_accepted']} accepted / {s['loops_rejected']} rejected")
     if "ate_optimized_m" in s:
         line += (f", ATE odometry {s['ate_odometry_m']:.3f} m -> optimised {s['ate_optimized_m']:.3f} m "
                  f"(scale-corrected {s['ate_odometry_scale_corrected_m']:.3f} -> "
                  f"{s['ate_optimized_scale_corrected_m']:.3f} m)")
-    console().print(f"{line} -> {out}")
+    console().print(f"{line} -> {out}" + (f" and {bag}" if bag is not None else ""))

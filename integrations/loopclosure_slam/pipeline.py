@@ -53,6 +53,8 @@ class SlamResult:
     keyframe_frames: list[int]
     odometry: np.ndarray  # K x 4 x 4, camera frame
     optimized: np.ndarray
+    stamps: np.ndarray | None = None  # each keyframe's time [s] (its frame number where times are unknown)
+    loops: list[tuple[int, int]] = field(default_factory=list)  # (i, j) keyframes of each accepted loop
 
 
 def run(source: str | Path, out: str | Path, params: SlamParams | None = None, config: Config | None = None,
@@ -63,7 +65,7 @@ def run(source: str | Path, out: str | Path, params: SlamParams | None = None, c
 
 def run_sequence(seq: SensorSequence, out: str | Path, params: SlamParams | None = None,
                  config: Config | None = None, on_frame: Callable[[int, int, dict], None] | None = None) -> SlamResult:
-    """Run the pipeline on any sensor sequence (KITTI folder, in-memory simulation) into ``out``."""
+    """Run the pipeline on any sensor sequence (KITTI folder, bag, in-memory simulation) into ``out``."""
     params = params or SlamParams()
     config = config or Config()
     out = Path(out)
@@ -193,4 +195,5 @@ def _write(out: Path, seq: SensorSequence, state: _State, values, params: SlamPa
     atomic_write_text(out / "slam_config.json", json.dumps(asdict(params), indent=2) + "\n")
     write_config(config, out / "config.yaml")
     atomic_write_text(out / "timings.jsonl", "".join(json.dumps(t) + "\n" for t in state.timings))
-    return SlamResult(summary, frames, odometry, optimized)
+    return SlamResult(summary, frames, odometry, optimized, np.asarray(stamps, dtype=np.float64),
+                      [(c.i, c.j) for c in state.closer.constraints])

@@ -50,3 +50,26 @@ class SimSource:
 
     def scan(self, i: int) -> np.ndarray:
         return np.asarray(self.sim.scan(i).points[:, :3], dtype=np.float64)
+
+
+def open_sensors(source: str | Path) -> SensorSequence:
+    """``bag:PATH?image=...&points=...&info=...`` (bag.py) or a KITTI-layout folder (kitti.py)."""
+    text = str(source)
+    if text.startswith("bag:") and not Path(text).exists():
+        import inspect
+
+        from loopclosure.datasets.options import parse_spec
+        from loopclosure.errors import InputError
+
+        from .bag import BagSensors
+
+        head, options = parse_spec(text)
+        try:
+            inspect.signature(BagSensors).bind(head[len("bag:"):], **options)
+        except TypeError as exc:
+            raise InputError(f"slam {head}: {exc} (options: image, points, info, gt, calib, every, start, "
+                             "duration)") from None
+        return BagSensors(head[len("bag:"):], **options)
+    from .kitti import open_sequence
+
+    return open_sequence(source)

@@ -37,7 +37,6 @@ class BagSource:
                 raise InputError(f"{self.path}: {info} has no calibrated camera (K is empty)")
         self.name = self.path.stem
         self.fps = fps if fps is not None else frame_rate(self.frames.times_ns)
-        self._position = ""
 
     def __len__(self) -> int:
         return self.frames.count
@@ -47,11 +46,10 @@ class BagSource:
         log_ns, msg = self.frames.message(i)
         stamp_ns = decode.stamp_nanoseconds(msg) or log_ns  # a zero stamp is unset: the bag time stands in
         stamp = stamp_ns // 1_000_000_000 + (stamp_ns % 1_000_000_000) * 1e-9
-        self._position = f"bag time {(log_ns - self.bag.start_ns) * 1e-9:.1f} s"
         where = f"{self.path}: {self.topic} message {k} (bag time {(log_ns - self.bag.start_ns) * 1e-9:.3f} s)"
         return Frame(index=i, image=decode.image(msg, where), name=f"{stamp_ns // 1_000_000_000}.{stamp_ns % 1_000_000_000:09d}", timestamp=stamp,
                      camera=self.camera)
 
-    def position(self) -> str:
-        """Where in the bag the last frame read was, for a progress line."""
-        return self._position
+    def position(self, i: int) -> str:
+        """Where in the bag frame ``i`` is, for a progress line."""
+        return f"bag time {(int(self.frames.times_ns[i]) - self.bag.start_ns) * 1e-9:.1f} s"

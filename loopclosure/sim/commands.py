@@ -24,7 +24,10 @@ def parse_size(text: str) -> tuple[int, int]:
 def register(app: typer.Typer) -> None:
     @app.command()
     def sim(
-        out: Path = typer.Option(..., "--out", "-o", help="folder to write (KITTI odometry layout)"),
+        out: Optional[Path] = typer.Option(None, "--out", "-o", help="folder to write (KITTI odometry layout)"),
+        bag: Optional[Path] = typer.Option(None, "--bag", help="ROS bag to write, as well or instead: NAME.bag (ROS 1), "
+                                           "NAME.mcap or NAME.db3 (ROS 2), or a ROS 2 bag folder"),
+        compressed: bool = typer.Option(False, "--compressed", help="camera images in the bag as PNG CompressedImage"),
         frames: int = typer.Option(600, "--frames", "-n", min=1, help="number of frames (10 Hz)"),
         seed: int = typer.Option(0, "--seed", help="world and drive seed: the same seed gives the same bytes"),
         size: str = typer.Option("640x480", "--size", help="camera image size WIDTHxHEIGHT"),
@@ -40,9 +43,24 @@ def register(app: typer.Typer) -> None:
         from .sequence import SimConfig, SimSequence
         from .writer import write_sequence
 
-        check_output_folder(out)
+        if out is None and bag is None:
+            raise InputError("give --out FOLDER (KITTI layout), --bag FILE (ROS bag), or both")
+        if out is not None:
+            check_output_folder(out)
+        if bag is not None and bag.exists():
+            raise InputError(f"--bag {bag}: already exists; choose another name or remove it")
         width, height = parse_size(size)
         seq = SimSequence(SimConfig(frames=frames, seed=seed, width=width, height=height, appearance_change=appearance))
+        if bag is not None:
+            from .bag import write_bag
+
+            with progress_bar("writing bag") as bar:
+                task = bar.add_task("frames", total=frames, info="")
+                write_bag(seq, bag, color=color, lidar=lidar, compressed=compressed,
+                          on_progress=lambda done, total: bar.update(task, completed=done))
+            console().print(f"{frames} frames -> {bag}")
+            if out is None:
+                return
         try:
             with progress_bar("generating") as bar:
                 task = bar.add_task("frames", total=frames, info="")
