@@ -47,7 +47,7 @@ def read_all(path):
     with pytest.warns(BagCutShortWarning) as caught:
         source = open_source(f"bag:{path}?image=/cam")
     values = [int(source[k].image[0, 0]) for k in range(len(source))]
-    return values, str(caught[0].message)
+    return values, next(str(w.message) for w in caught if issubclass(w.category, BagCutShortWarning))
 
 
 @pytest.mark.parametrize("compression", [False, True])

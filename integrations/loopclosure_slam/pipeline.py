@@ -19,7 +19,7 @@ import numpy as np
 from loopclosure.config import Config, write_config
 from loopclosure.io import atomic_write_text
 
-from .api import LoopCloser, LoopCloserOptions
+from .api import LoopCloser, LoopCloserOptions, LoopResult
 from .constraints import LoopConstraint, RegistrationParams
 from .geometry import ate_rmse, change_frame, invert, pose_error, relative
 from .kitti import open_sequence
@@ -70,26 +70,28 @@ def run_sequence(seq: SensorSequence, out: str | Path, params: SlamParams | None
     config = config or Config()
     out = Path(out)
     n_frames = len(seq) if params.max_frames is None else min(len(seq), params.max_frames)
-    state = _State(seq, params, config)
+    state = SlamState(seq.K, seq.T_cam_velo, params, config)
     for f in range(n_frames):
-        state.step(f)
+        state.step(f, seq.scan(f), lambda f=f: seq.image(f))
         if on_frame:
             on_frame(f + 1, n_frames, {"keyframes": len(state.graph), "loops": len(state.closer.constraints)})
     optimized_values = _final_solve(state.graph, params.batch)
     return _write(out, seq, state, optimized_values, params, config)
 
 
-class _State:
-    """Everything the per-frame loop updates."""
+class SlamState:
+    """Everything the per-frame loop updates: one scan in (with its image, read only for keyframes),
+    keyframes, loops and the iSAM2 estimate out. ``run_sequence`` drives it over a sequence; a live
+    node drives it as scans arrive."""
 
-    def __init__(self, seq: SensorSequence, params: SlamParams, config: Config) -> None:
-        self.seq = seq
+    def __init__(self, K: np.ndarray, T_cam_velo: np.ndarray, params: SlamParams, config: Config) -> None:
         self.params = params
+        self.T_cam_velo = np.asarray(T_cam_velo, dtype=np.float64)
         self.odometry = LidarOdometry(kiss_config(max_range=params.max_range_m, deskew=params.deskew,
                                                   voxel_size=params.registration.voxel_size))
         self.selector = KeyframeSelector(params.keyframes)
         recent = max(10, int(round(RECENT_TRAVEL_M / params.keyframes.distance_m)))
-        self.closer = LoopCloser(seq.K, seq.T_cam_velo, config,
+        self.closer = LoopCloser(K, T_cam_velo, config,
                                  LoopCloserOptions(params.registration, params.local_map_keyframes, recent))
         self.graph = PoseGraph(RobustKernel(params.kernel, params.kernel_param))
         self.keyframe_frames: list[int] = []
@@ -97,16 +99,18 @@ class _State:
         self._odometry_ms = 0.0  # odometry time of the frames since the last keyframe
         self.frames_processed = 0
 
-    def step(self, f: int) -> None:
+    def step(self, f: int, scan: np.ndarray, image: Callable[[], np.ndarray]) -> LoopResult | None:
+        """Frame ``f``'s scan (N x 3, sensor frame); ``image()`` gives its camera image when it becomes a
+        keyframe. Returns the keyframe's loop result, or None when the frame is no keyframe."""
         t0 = time.perf_counter()
-        pose, scan = self.odometry.step(self.seq.scan(f))
+        pose, scan = self.odometry.step(scan)
         self._odometry_ms += (time.perf_counter() - t0) * 1000.0
         self.frames_processed += 1
         if not self.selector.accept(pose):
-            return
+            return None
         k = self.graph.add_keyframe(pose)
         self.keyframe_frames.append(f)
-        result = self.closer.add_keyframe(k, self.seq.image(f), pose, scan)
+        result = self.closer.add_keyframe(k, image(), pose, scan)
         t0 = time.perf_counter()
         if result.constraint is not None:
             self.graph.add_loop(result.constraint)
@@ -115,6 +119,14 @@ class _State:
         self.timings.append({"odometry": self._odometry_ms, **result.timings_ms, "graph": graph_ms,
                              "isam2": isam_s * 1000.0})
         self._odometry_ms = 0.0
+        return result
+
+    def camera_trajectory(self, values=None) -> np.ndarray:
+        """The keyframes' camera poses (first camera's frame, KITTI convention) from ``values``
+        (default: the current iSAM2 estimate)."""
+        if not len(self.graph):
+            return np.zeros((0, 4, 4))
+        return _to_camera(self.graph.trajectory(self.graph.estimate() if values is None else values), self.T_cam_velo)
 
 
 def _final_solve(graph: PoseGraph, batch: str):
@@ -155,7 +167,7 @@ def _timing_summary(timings: list[dict[str, float]]) -> dict:
                 "max_ms": round(float(np.max([t[k] for t in timings])), 3)} for k in keys}
 
 
-def _write(out: Path, seq: SensorSequence, state: _State, values, params: SlamParams, config: Config) -> SlamResult:
+def _write(out: Path, seq: SensorSequence, state: SlamState, values, params: SlamParams, config: Config) -> SlamResult:
     out.mkdir(parents=True, exist_ok=True)
     graph = state.graph
     odometry = _to_camera(np.stack(graph.odometry), seq.T_cam_velo)

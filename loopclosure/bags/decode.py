@@ -1,4 +1,8 @@
-"""ROS messages as arrays: images as OpenCV reads them, point clouds, camera intrinsics, stamps."""
+"""ROS messages as arrays: images as OpenCV reads them, point clouds, camera intrinsics, stamps.
+
+The messages may come from a bag (``rosbags``) or from a live node (``rospy``, ``rclpy``): only the
+fields they share are read, and ``data`` may be bytes, an array or a list.
+"""
 
 from __future__ import annotations
 
@@ -16,13 +20,30 @@ IMAGE_ENCODINGS = ("mono8", "mono16", "bgr8", "rgb8", "bgra8", "rgba8", "bayer_r
 _FLOAT_FIELDS = {7: np.float32, 8: np.float64}
 
 
+def _stamp(msg) -> tuple[int, int]:
+    stamp = msg.header.stamp
+    if hasattr(stamp, "sec"):  # rosbags and ROS 2
+        return int(stamp.sec), int(stamp.nanosec)
+    return int(stamp.secs), int(stamp.nsecs)  # rospy
+
+
 def stamp_seconds(msg) -> float:
     """The header stamp of a message, in seconds."""
-    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+    sec, nsec = _stamp(msg)
+    return sec + nsec * 1e-9
 
 
 def stamp_nanoseconds(msg) -> int:
-    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+    sec, nsec = _stamp(msg)
+    return sec * 1_000_000_000 + nsec
+
+
+def _bytes(data) -> np.ndarray:
+    """A message's ``data`` as a flat uint8 array, without a copy where it is a buffer."""
+    try:
+        return np.frombuffer(memoryview(data), dtype=np.uint8)
+    except TypeError:  # a list of ints
+        return np.asarray(data, dtype=np.uint8)
 
 
 def image(msg, where: str) -> np.ndarray:
@@ -32,7 +53,7 @@ def image(msg, where: str) -> np.ndarray:
     from ..io import to_uint8
 
     if hasattr(msg, "format"):  # CompressedImage: JPEG or PNG bytes
-        data = np.asarray(msg.data, dtype=np.uint8)
+        data = _bytes(msg.data)
         decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
         if decoded is None or decoded.size == 0:
             raise InputError(f"{where}: compressed image ({msg.format or 'no format given'}) is not a "
@@ -42,14 +63,20 @@ def image(msg, where: str) -> np.ndarray:
     if encoding not in IMAGE_ENCODINGS:
         raise InputError(f"{where}: unsupported image encoding {msg.encoding!r} (supported: "
                          f"{', '.join(IMAGE_ENCODINGS[:6])}, bayer_*8 and bayer_*16)")
+    from types import SimpleNamespace
+
     from rosbags.image import ImageError, image_to_cvimage
 
+    data = _bytes(msg.data)
     expected = msg.height * msg.step
-    if msg.step < msg.width or len(msg.data) < expected:
+    if msg.step < msg.width or data.size < expected:
         raise InputError(f"{where}: {msg.encoding} image of {msg.width}x{msg.height} with step {msg.step} "
-                         f"has {len(msg.data)} bytes, expected {expected}")
-    if msg.step != msg.width * _bytes_per_pixel(encoding):  # rows padded: drop the padding first
-        msg = _unpadded(msg, encoding)
+                         f"has {data.size} bytes, expected {expected}")
+    row = msg.width * _bytes_per_pixel(encoding)
+    if msg.step != row:  # rows padded: drop the padding first
+        data = np.ascontiguousarray(data[:expected].reshape(msg.height, msg.step)[:, :row]).ravel()
+    msg = SimpleNamespace(height=msg.height, width=msg.width, encoding=msg.encoding, step=row,
+                          is_bigendian=bool(msg.is_bigendian), data=data[: msg.height * row])
     try:
         if encoding.startswith("bayer_"):
             out = image_to_cvimage(msg, "bgr16" if encoding.endswith("16") else "bgr8")
@@ -66,14 +93,6 @@ def _bytes_per_pixel(encoding: str) -> int:
     depth = 2 if encoding.endswith("16") else 1
     channels = 4 if encoding.endswith(("a8", "a16")) else 3 if encoding[:3] in ("bgr", "rgb") else 1
     return depth * channels
-
-
-def _unpadded(msg, encoding: str):
-    from dataclasses import replace
-
-    row = msg.width * _bytes_per_pixel(encoding)
-    rows = np.asarray(msg.data, dtype=np.uint8)[: msg.height * msg.step].reshape(msg.height, msg.step)
-    return replace(msg, step=row, data=np.ascontiguousarray(rows[:, :row]).ravel())
 
 
 def camera_matrix(msg) -> np.ndarray | None:
@@ -96,7 +115,7 @@ def point_cloud(msg, where: str) -> np.ndarray:
             raise InputError(f"{where}: point field {name!r} has datatype {fields[name].datatype}; "
                              "x, y, z and intensity must be float32 (7) or float64 (8)")
     count = msg.width * msg.height
-    data = np.asarray(msg.data, dtype=np.uint8)
+    data = _bytes(msg.data)
     if msg.point_step <= 0 or data.size < count * msg.point_step:
         raise InputError(f"{where}: point cloud of {count} points of {msg.point_step} bytes has only "
                          f"{data.size} bytes")

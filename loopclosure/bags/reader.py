@@ -46,6 +46,7 @@ class BagReader:
         if not self.path.exists():
             raise InputError(f"{self.path}: no such bag (a ROS 1 .bag, a ROS 2 bag folder, .db3 or .mcap)")
         self.stopped = ""
+        self.reader = None
         self.reader = self._open()
 
     def _open(self):
@@ -104,6 +105,12 @@ class BagReader:
         if self.reader is not None:
             self.reader.close()
             self.reader = None
+
+    def __del__(self) -> None:  # a source is dropped, not closed: its file goes with it
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown, or a reader that failed to open
+            pass
 
     def __enter__(self) -> "BagReader":
         return self
