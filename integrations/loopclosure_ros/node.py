@@ -4,6 +4,7 @@ message does to it, and what is published. A front-end supplies the message clas
 from __future__ import annotations
 
 import threading
+from collections import deque
 from dataclasses import dataclass
 
 from loopclosure.bags import decode
@@ -47,6 +48,7 @@ class LoopNode:
         self.frames = 0
         self.slam = None
         self.detector = None
+        self._early_images: deque = deque(maxlen=30)  # SLAM mode: images before the first CameraInfo
         if settings.points:
             if not settings.info or not settings.camera_from_lidar:
                 raise ValueError("with points, give info (the CameraInfo topic) and camera_from_lidar "
@@ -69,10 +71,14 @@ class LoopNode:
             self.camera = K
             if self.settings.points and self.slam is None:
                 self.slam = OnlineSlam(K, self._T_cam_lidar, self._config)
+                for stamp, image in self._early_images:
+                    self.slam.add_image(stamp, image)
+                self._early_images.clear()
         self._camera_known.set()
 
     def on_image(self, msg) -> None:
-        if not self._camera_known.wait(CAMERA_INFO_WAIT_S):
+        # the detector gives each frame the camera it had: the first frames wait for the CameraInfo
+        if self.detector is not None and not self._camera_known.wait(CAMERA_INFO_WAIT_S):
             self.log(f"no CameraInfo on {self.settings.info} yet: images go on without intrinsics")
             self._camera_known.set()
         stamp = decode.stamp_seconds(msg)
@@ -84,6 +90,8 @@ class LoopNode:
                 self._report(event, stamp)
             elif self.slam is not None:
                 self.slam.add_image(stamp, image)
+            else:
+                self._early_images.append((stamp, image))
 
     def on_points(self, msg) -> None:
         stamp = decode.stamp_seconds(msg)
