@@ -120,3 +120,21 @@ def test_every_start_and_duration_pick_frames(tmp_path):
     assert part.position(2) == "bag time 1.4 s"
     # going back re-reads from the start: random access gives the same frames as in order
     assert int(part[0].image[0, 0]) == 10
+
+
+def test_ground_truth_from_the_bags_odometry_is_the_kitti_poses(tmp_path):
+    """``--gt bag:...&gt=/ground_truth/odometry`` derives the loops as ``kitti:`` does from poses.txt."""
+    from loopclosure.evaluation.groundtruth import load_ground_truth
+    from loopclosure.sim.bag import write_bag
+    from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
+    from loopclosure.sim.sequence import SimConfig, SimSequence
+    from loopclosure.sim.writer import write_sequence
+
+    seq = SimSequence(SimConfig(frames=300, seed=1, width=32, height=24, world=DEMO_WORLD, drive=DEMO_DRIVE))
+    write_sequence(seq, tmp_path / "kitti", color=False, lidar=False)
+    bag = write_bag(seq, tmp_path / "drive.db3", color=False, lidar=False)
+    options = "distance=8&angle=40&exclude=50"
+    from_bag = load_ground_truth(f"bag:{bag}?image=/camera/image_raw&gt=/ground_truth/odometry&{options}")
+    from_kitti = load_ground_truth(f"kitti:{tmp_path / 'kitti' / 'sequences' / '00'}?{options}")
+    assert from_bag.n == from_kitti.n == 300
+    assert (from_bag.matrix != from_kitti.matrix).nnz == 0 and from_bag.matrix.nnz > 50

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from loopclosure.bags import decode
-from loopclosure.bags.frames import select
+from loopclosure.bags.frames import nearest, select
 from loopclosure.bags.reader import BagReader, TopicStream
 from loopclosure.errors import InputError
 
@@ -115,13 +115,6 @@ class BagSensors:
         rows = nearest(np.asarray(times, dtype=np.int64), self.scans.times_ns)
         cams = np.stack([poses[r] @ T_child_cam for r in rows])
         return np.stack([invert(cams[0]) @ T for T in cams])
-
-
-def nearest(times_ns: np.ndarray, at_ns: np.ndarray) -> np.ndarray:
-    """For each time in ``at_ns``, the index of the nearest time in the sorted ``times_ns``."""
-    right = np.clip(np.searchsorted(times_ns, at_ns), 0, len(times_ns) - 1)
-    left = np.clip(right - 1, 0, len(times_ns) - 1)
-    return np.where(np.abs(times_ns[left] - at_ns) <= np.abs(times_ns[right] - at_ns), left, right)
 
 
 def transform_matrix(t) -> np.ndarray:

@@ -73,3 +73,10 @@ def frame_rate(times_ns: np.ndarray | None) -> float | None:
         return None
     step = float(np.median(np.diff(times_ns))) * 1e-9
     return 1.0 / step if step > 0 else None
+
+
+def nearest(times_ns: np.ndarray, at_ns: np.ndarray) -> np.ndarray:
+    """For each time in ``at_ns``, the index of the nearest time in the sorted ``times_ns``."""
+    right = np.clip(np.searchsorted(times_ns, at_ns), 0, len(times_ns) - 1)
+    left = np.clip(right - 1, 0, len(times_ns) - 1)
+    return np.where(np.abs(times_ns[left] - at_ns) <= np.abs(times_ns[right] - at_ns), left, right)
