@@ -144,12 +144,12 @@ class BagReader:
         return int(sum(c.msgcount for c in connections))
 
     def log_times(self, connections: list) -> np.ndarray:
-        """The bag times (ns) of the connections' messages, in order: from a ROS 1 bag's index where it has
-        one, else by one pass over the messages that keeps only their times."""
-        indexes = [getattr(c.owner, "indexes", None) for c in connections]
-        if all(isinstance(ix, dict) and c.id in ix for ix, c in zip(indexes, connections)):
-            times = [entry.time for ix, c in zip(indexes, connections) for entry in ix[c.id]]
-            return np.sort(np.asarray(times, dtype=np.int64))
+        """The bag times (ns) of the connections' messages, in order, from the bag's index where it has one
+        (a ROS 1 bag's index, an MCAP file's message indexes, an SQLite bag's timestamp column), else by
+        one pass over the messages that keeps only their times."""
+        found = [index_times(c) for c in connections]
+        if all(times is not None for times in found):
+            return np.sort(np.concatenate([np.asarray(t, dtype=np.int64) for t in found] or [np.zeros(0, np.int64)]))
         stream = TopicStream(self, connections, "")
         return np.asarray(list(stream.times()), dtype=np.int64)
 
@@ -160,6 +160,54 @@ class BagReader:
             return stream.get(0)[1]
         except IndexError:
             return None
+
+
+def index_times(connection) -> list[int] | None:
+    """The bag times of one connection's messages from its storage's index, or None where there is none."""
+    owner = connection.owner
+    storages = getattr(owner, "storages", None)
+    if storages is not None:  # a ROS 2 folder: the same topic in each of its storage files
+        parts = []
+        for storage in storages:
+            for c in storage.connections:
+                if c.topic == connection.topic and c.msgtype == connection.msgtype:
+                    times = index_times(c)
+                    if times is None:
+                        return None
+                    parts.extend(times)
+        return parts
+    indexes = getattr(owner, "indexes", None)
+    if isinstance(indexes, dict) and connection.id in indexes:  # ROS 1
+        return [entry.time for entry in indexes[connection.id]]
+    if getattr(owner, "chunks", None) and hasattr(owner, "bio"):  # MCAP with chunk indexes
+        return _mcap_index_times(owner, connection.id)
+    if getattr(owner, "dbconn", None) is not None:  # SQLite
+        rows = owner.dbconn.execute("SELECT timestamp FROM messages WHERE topic_id = ? ORDER BY timestamp",
+                                    (connection.id,))
+        return [int(t) for (t,) in rows]
+    return None
+
+
+def _mcap_index_times(reader, channel: int) -> list[int] | None:
+    """Log times from the MessageIndex records (op 0x07) after each chunk: metadata, no message is read."""
+    times: list[int] = []
+    bio = reader.bio
+    for chunk in reader.chunks:
+        offset = chunk.message_index_offsets.get(channel)
+        if offset is None:
+            if chunk.channel_count.get(channel, 0):
+                return None
+            continue
+        bio.seek(offset)
+        head = bio.read(15)
+        if len(head) < 15 or head[0] != 0x07:
+            return None
+        channel_id, length = struct.unpack("<HI", head[9:15])
+        if channel_id != channel:
+            return None
+        pairs = np.frombuffer(bio.read(length), dtype="<u8").reshape(-1, 2)
+        times.extend(int(t) for t in pairs[:, 0])
+    return times
 
 
 def _message(exc: BaseException) -> str:
