@@ -78,3 +78,35 @@ def test_node_fed_a_bag_in_slam_mode_follows_the_pipeline(tmp_path):
     sensors = BagSensors(bag, image="/camera/image_raw", points="/velodyne_points", info="/camera/camera_info")
     result = run_sequence(sensors, tmp_path / "slam", SlamParams(batch="none"))
     np.testing.assert_allclose(published[-1], result.optimized, atol=1e-6)
+
+
+def test_slam_mode_takes_the_hosts_odometry(tmp_path):
+    """With an odometry topic, the keyframes are placed where it says (here the drive's true LiDAR poses)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from loopclosure.bags.encode import Messages
+    from loopclosure.sim.bag import stamp_ns
+
+    seq = SimSequence(SimConfig(frames=25, seed=1, width=96, height=72, world=DEMO_WORLD, drive=DEMO_DRIVE,
+                                lidar=Lidar(beams=16, azimuths=256)))
+    m = Messages(get_typestore(Stores.ROS2_JAZZY), ros1=False)
+    (x, y, z), q = pose_fields(seq.camera_from_lidar)
+    settings = NodeSettings(image="/cam", info="/info", points="/points", odometry="/odom",
+                            camera_from_lidar=" ".join(map(str, [x, y, z, *q])))
+    published = []
+    node = LoopNode(settings, lambda e: None, lambda s: None, lambda stamps, poses, seg: published.append((stamps, poses)))
+    first = np.linalg.inv(seq.lidar_pose(0))
+    for i in range(len(seq)):
+        ns = stamp_ns(seq, i)
+        node.on_image(m.image(ns, "camera", seq.image(i).gray))
+        node.on_info(m.camera_info(ns, "camera", seq.camera.K, 96, 72))
+        node.on_odometry(m.odometry(ns, "odom", "velodyne", first @ seq.lidar_pose(i)))
+        node.on_points(m.point_cloud(ns, "velodyne", seq.scan(i).points))
+    stamps, poses = published[-1]
+    assert node.frames == 25 and len(poses) > 3
+    camera_first = np.linalg.inv(seq.camera_pose(0))
+    frames = [int(np.argmin(np.abs(seq.trajectory.t + 1_600_000_000 - t))) for t in stamps]
+    truth = np.stack([camera_first @ seq.camera_pose(f) for f in frames])
+    np.testing.assert_allclose(poses, truth, atol=1e-6)
+    with pytest.raises(ValueError, match="odometry is used with points"):
+        LoopNode(NodeSettings(odometry="/odom"), print, print)

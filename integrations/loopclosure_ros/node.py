@@ -21,6 +21,7 @@ class NodeSettings:
     image: str = "/camera/image_raw"
     info: str = ""  # sensor_msgs/CameraInfo topic; required with points
     points: str = ""  # sensor_msgs/PointCloud2 topic: the SLAM pipeline instead of the detector alone
+    odometry: str = ""  # nav_msgs/Odometry of the LiDAR (with points): its poses instead of KISS-ICP's
     camera_from_lidar: str = ""  # "x y z qx qy qz qw": the LiDAR's pose in the camera frame
     fps: float = 0.0  # the camera's rate; 0: unknown
     config: str = ""  # detector configuration file or preset
@@ -49,6 +50,9 @@ class LoopNode:
         self.slam = None
         self.detector = None
         self._early_images: deque = deque(maxlen=30)  # SLAM mode: images before the first CameraInfo
+        self._odometry: deque = deque(maxlen=200)  # (stamp, 4x4 pose) of the host's odometry
+        if settings.odometry and not settings.points:
+            raise ValueError("odometry is used with points (the SLAM pipeline); give points too")
         if settings.points:
             if not settings.info or not settings.camera_from_lidar:
                 raise ValueError("with points, give info (the CameraInfo topic) and camera_from_lidar "
@@ -93,14 +97,25 @@ class LoopNode:
             else:
                 self._early_images.append((stamp, image))
 
+    def on_odometry(self, msg) -> None:
+        from loopclosure_slam.bag import pose_matrix
+
+        with self._lock:
+            self._odometry.append((decode.stamp_seconds(msg), pose_matrix(msg.pose.pose)))
+
     def on_points(self, msg) -> None:
         stamp = decode.stamp_seconds(msg)
         points = decode.point_cloud(msg, f"{self.settings.points} at {stamp:.3f}")
         with self._lock:
             if self.slam is None:
                 return
+            pose = None
+            if self.settings.odometry:
+                if not self._odometry:
+                    return  # no pose for this scan yet
+                pose = min(self._odometry, key=lambda item: abs(item[0] - stamp))[1]
             keyframes = len(self.slam.state.keyframe_frames)
-            event = self.slam.add_scan(stamp, points)
+            event = self.slam.add_scan(stamp, points, pose)
             self.frames = len(self.slam.scan_stamps)
             if self.publish_path is not None and len(self.slam.state.keyframe_frames) > keyframes:
                 stamps, poses = self.slam.path()

@@ -6,8 +6,8 @@ camera's K, each loop also gets the relative pose from the essential matrix: rot
 translation's direction (its scale is unknown: ``metric`` is false and the translation variance huge).
 
 ``OnlineSlam`` runs the SLAM pipeline (``loopclosure_slam.pipeline.SlamState``) on point clouds as
-they arrive, each with the camera image nearest in time: loops are metric (ICP), and the optimised
-path is the iSAM2 estimate.
+they arrive, each with the camera image nearest in time (and the host's odometry pose where it has
+one, instead of KISS-ICP's): loops are metric (ICP), and the optimised path is the iSAM2 estimate.
 """
 
 from __future__ import annotations
@@ -126,14 +126,15 @@ class OnlineSlam:
             return None
         return min(self.images, key=lambda item: abs(item[0] - stamp))[1]
 
-    def add_scan(self, stamp: float, points: np.ndarray) -> LoopEvent | None:
-        """One scan (N x 3 or more, sensor frame); None until an image has arrived, or without a loop."""
+    def add_scan(self, stamp: float, points: np.ndarray, pose: np.ndarray | None = None) -> LoopEvent | None:
+        """One scan (N x 3 or more, sensor frame), with the sensor's pose where the host's odometry gives
+        it (else KISS-ICP's); None until an image has arrived, or without a loop."""
         image = self.nearest_image(stamp)
         if image is None:
             return None
         f = len(self.scan_stamps)
         self.scan_stamps.append(float(stamp))
-        result = self.state.step(f, np.asarray(points, dtype=np.float64)[:, :3], lambda: image)
+        result = self.state.step(f, np.asarray(points, dtype=np.float64)[:, :3], lambda: image, pose)
         if result is None or result.constraint is None:
             return None
         c = result.constraint

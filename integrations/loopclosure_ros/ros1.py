@@ -1,8 +1,9 @@
 """The ROS 1 node (rospy): ``loopclosure-ros1 _image:=/camera/image_raw [_info:=/camera/camera_info]
-[_points:=/velodyne_points _camera_from_lidar:="x y z qx qy qz qw"] [_fps:=10] [_config:=FILE]``.
+[_points:=/velodyne_points _camera_from_lidar:="x y z qx qy qz qw" [_odometry:=/odom]] [_fps:=10]
+[_config:=FILE]``.
 
 Subscribes to ``~image`` (``sensor_msgs/Image``, or ``CompressedImage`` for a topic ending in
-``/compressed``), ``~info`` and ``~points``; publishes
+``/compressed``), ``~info``, ``~points`` and ``~odometry`` (the LiDAR's poses, instead of KISS-ICP's); publishes
 
 * ``~loops`` (``std_msgs/String``): one JSON object per verified loop: the two frames and their
   stamps, inliers, score, the relative pose (4x4, query in the match's frame) and its 6x6 covariance;
@@ -42,7 +43,7 @@ def main() -> None:
         raise SystemExit(f"loopclosure-ros1: rospy not found ({exc}); install ROS 1 (apt-get install ros-core "
                          "python3-rospy python3-sensor-msgs python3-nav-msgs python3-visualization-msgs)") from None
     from geometry_msgs.msg import Point, Pose, PoseStamped
-    from nav_msgs.msg import Path
+    from nav_msgs.msg import Odometry, Path
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
     from std_msgs.msg import ColorRGBA, String
     from visualization_msgs.msg import Marker, MarkerArray
@@ -94,6 +95,8 @@ def main() -> None:
         rospy.Subscriber(settings.info, CameraInfo, node.on_info, queue_size=QUEUE)
     rospy.Subscriber(settings.image, CompressedImage if settings.compressed() else Image, node.on_image,
                      queue_size=QUEUE, buff_size=BUFFER)
+    if settings.odometry:
+        rospy.Subscriber(settings.odometry, Odometry, node.on_odometry, queue_size=QUEUE)
     if settings.points:
         rospy.Subscriber(settings.points, PointCloud2, node.on_points, queue_size=QUEUE, buff_size=BUFFER)
     rospy.loginfo(f"loopclosure: {'SLAM on ' + settings.points + ' and ' if settings.points else 'loops on '}"

@@ -1,5 +1,6 @@
 """The ROS 2 node (rclpy): ``loopclosure-ros2 --ros-args -p image:=/camera/image_raw [-p info:=/camera/camera_info]
-[-p points:=/velodyne_points -p camera_from_lidar:="x y z qx qy qz qw"] [-p fps:=10.0] [-p config:=FILE]``.
+[-p points:=/velodyne_points -p camera_from_lidar:="x y z qx qy qz qw" [-p odometry:=/odom]] [-p fps:=10.0]
+[-p config:=FILE]``.
 
 The same node as ``ros1``, on the same adapter: ``~/loops`` (``std_msgs/String``, JSON per loop),
 ``~/status`` (``std_msgs/String``, transient local), and with points ``~/path`` (``nav_msgs/Path``) and
@@ -15,7 +16,7 @@ DEPTH = 10_000  # frames queued while the node is busy, as rosbag2 plays faster 
 def make_node(parameter_overrides=None):
     """The node object (rclpy must be initialised); ``parameter_overrides``: rclpy ``Parameter``s."""
     from geometry_msgs.msg import Point, Pose, PoseStamped
-    from nav_msgs.msg import Path
+    from nav_msgs.msg import Odometry, Path
     from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -50,6 +51,9 @@ def make_node(parameter_overrides=None):
                                          callback_group=MutuallyExclusiveCallbackGroup())
             self.create_subscription(CompressedImage if settings.compressed() else Image, settings.image,
                                      self.node.on_image, queue, callback_group=MutuallyExclusiveCallbackGroup())
+            if settings.odometry:
+                self.create_subscription(Odometry, settings.odometry, self.node.on_odometry, queue,
+                                         callback_group=MutuallyExclusiveCallbackGroup())
             if settings.points:
                 self.create_subscription(PointCloud2, settings.points, self.node.on_points, queue,
                                          callback_group=MutuallyExclusiveCallbackGroup())

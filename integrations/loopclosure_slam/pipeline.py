@@ -99,11 +99,16 @@ class SlamState:
         self._odometry_ms = 0.0  # odometry time of the frames since the last keyframe
         self.frames_processed = 0
 
-    def step(self, f: int, scan: np.ndarray, image: Callable[[], np.ndarray]) -> LoopResult | None:
+    def step(self, f: int, scan: np.ndarray, image: Callable[[], np.ndarray],
+             pose: np.ndarray | None = None) -> LoopResult | None:
         """Frame ``f``'s scan (N x 3, sensor frame); ``image()`` gives its camera image when it becomes a
-        keyframe. Returns the keyframe's loop result, or None when the frame is no keyframe."""
+        keyframe. ``pose``: the sensor's pose from the host's own odometry, used instead of KISS-ICP's.
+        Returns the keyframe's loop result, or None when the frame is no keyframe."""
         t0 = time.perf_counter()
-        pose, scan = self.odometry.step(scan)
+        if pose is None:
+            pose, scan = self.odometry.step(scan)
+        else:
+            pose, scan = np.asarray(pose, dtype=np.float64), np.asarray(scan, dtype=np.float64)
         self._odometry_ms += (time.perf_counter() - t0) * 1000.0
         self.frames_processed += 1
         if not self.selector.accept(pose):
