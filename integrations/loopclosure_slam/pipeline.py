@@ -19,7 +19,7 @@ import numpy as np
 from loopclosure.config import Config, write_config
 from loopclosure.io import atomic_write_text
 
-from .api import LoopCloser, LoopCloserOptions
+from .api import LoopCloser, LoopCloserOptions, LoopResult
 from .constraints import LoopConstraint, RegistrationParams
 from .geometry import ate_rmse, change_frame, invert, pose_error, relative
 from .kitti import open_sequence
@@ -53,6 +53,8 @@ class SlamResult:
     keyframe_frames: list[int]
     odometry: np.ndarray  # K x 4 x 4, camera frame
     optimized: np.ndarray
+    stamps: np.ndarray | None = None  # each keyframe's time [s] (its frame number where times are unknown)
+    loops: list[tuple[int, int]] = field(default_factory=list)  # (i, j) keyframes of each accepted loop
 
 
 def run(source: str | Path, out: str | Path, params: SlamParams | None = None, config: Config | None = None,
@@ -63,31 +65,33 @@ def run(source: str | Path, out: str | Path, params: SlamParams | None = None, c
 
 def run_sequence(seq: SensorSequence, out: str | Path, params: SlamParams | None = None,
                  config: Config | None = None, on_frame: Callable[[int, int, dict], None] | None = None) -> SlamResult:
-    """Run the pipeline on any sensor sequence (KITTI folder, in-memory simulation) into ``out``."""
+    """Run the pipeline on any sensor sequence (KITTI folder, bag, in-memory simulation) into ``out``."""
     params = params or SlamParams()
     config = config or Config()
     out = Path(out)
     n_frames = len(seq) if params.max_frames is None else min(len(seq), params.max_frames)
-    state = _State(seq, params, config)
+    state = SlamState(seq.K, seq.T_cam_velo, params, config)
     for f in range(n_frames):
-        state.step(f)
+        state.step(f, seq.scan(f), lambda f=f: seq.image(f))
         if on_frame:
             on_frame(f + 1, n_frames, {"keyframes": len(state.graph), "loops": len(state.closer.constraints)})
     optimized_values = _final_solve(state.graph, params.batch)
     return _write(out, seq, state, optimized_values, params, config)
 
 
-class _State:
-    """Everything the per-frame loop updates."""
+class SlamState:
+    """Everything the per-frame loop updates: one scan in (with its image, read only for keyframes),
+    keyframes, loops and the iSAM2 estimate out. ``run_sequence`` drives it over a sequence; a live
+    node drives it as scans arrive."""
 
-    def __init__(self, seq: SensorSequence, params: SlamParams, config: Config) -> None:
-        self.seq = seq
+    def __init__(self, K: np.ndarray, T_cam_velo: np.ndarray, params: SlamParams, config: Config) -> None:
         self.params = params
+        self.T_cam_velo = np.asarray(T_cam_velo, dtype=np.float64)
         self.odometry = LidarOdometry(kiss_config(max_range=params.max_range_m, deskew=params.deskew,
                                                   voxel_size=params.registration.voxel_size))
         self.selector = KeyframeSelector(params.keyframes)
         recent = max(10, int(round(RECENT_TRAVEL_M / params.keyframes.distance_m)))
-        self.closer = LoopCloser(seq.K, seq.T_cam_velo, config,
+        self.closer = LoopCloser(K, T_cam_velo, config,
                                  LoopCloserOptions(params.registration, params.local_map_keyframes, recent))
         self.graph = PoseGraph(RobustKernel(params.kernel, params.kernel_param))
         self.keyframe_frames: list[int] = []
@@ -95,16 +99,23 @@ class _State:
         self._odometry_ms = 0.0  # odometry time of the frames since the last keyframe
         self.frames_processed = 0
 
-    def step(self, f: int) -> None:
+    def step(self, f: int, scan: np.ndarray, image: Callable[[], np.ndarray],
+             pose: np.ndarray | None = None) -> LoopResult | None:
+        """Frame ``f``'s scan (N x 3, sensor frame); ``image()`` gives its camera image when it becomes a
+        keyframe. ``pose``: the sensor's pose from the host's own odometry, used instead of KISS-ICP's.
+        Returns the keyframe's loop result, or None when the frame is no keyframe."""
         t0 = time.perf_counter()
-        pose, scan = self.odometry.step(self.seq.scan(f))
+        if pose is None:
+            pose, scan = self.odometry.step(scan)
+        else:
+            pose, scan = np.asarray(pose, dtype=np.float64), np.asarray(scan, dtype=np.float64)
         self._odometry_ms += (time.perf_counter() - t0) * 1000.0
         self.frames_processed += 1
         if not self.selector.accept(pose):
-            return
+            return None
         k = self.graph.add_keyframe(pose)
         self.keyframe_frames.append(f)
-        result = self.closer.add_keyframe(k, self.seq.image(f), pose, scan)
+        result = self.closer.add_keyframe(k, image(), pose, scan)
         t0 = time.perf_counter()
         if result.constraint is not None:
             self.graph.add_loop(result.constraint)
@@ -113,6 +124,14 @@ class _State:
         self.timings.append({"odometry": self._odometry_ms, **result.timings_ms, "graph": graph_ms,
                              "isam2": isam_s * 1000.0})
         self._odometry_ms = 0.0
+        return result
+
+    def camera_trajectory(self, values=None) -> np.ndarray:
+        """The keyframes' camera poses (first camera's frame, KITTI convention) from ``values``
+        (default: the current iSAM2 estimate)."""
+        if not len(self.graph):
+            return np.zeros((0, 4, 4))
+        return _to_camera(self.graph.trajectory(self.graph.estimate() if values is None else values), self.T_cam_velo)
 
 
 def _final_solve(graph: PoseGraph, batch: str):
@@ -153,7 +172,7 @@ def _timing_summary(timings: list[dict[str, float]]) -> dict:
                 "max_ms": round(float(np.max([t[k] for t in timings])), 3)} for k in keys}
 
 
-def _write(out: Path, seq: SensorSequence, state: _State, values, params: SlamParams, config: Config) -> SlamResult:
+def _write(out: Path, seq: SensorSequence, state: SlamState, values, params: SlamParams, config: Config) -> SlamResult:
     out.mkdir(parents=True, exist_ok=True)
     graph = state.graph
     odometry = _to_camera(np.stack(graph.odometry), seq.T_cam_velo)
@@ -193,4 +212,5 @@ def _write(out: Path, seq: SensorSequence, state: _State, values, params: SlamPa
     atomic_write_text(out / "slam_config.json", json.dumps(asdict(params), indent=2) + "\n")
     write_config(config, out / "config.yaml")
     atomic_write_text(out / "timings.jsonl", "".join(json.dumps(t) + "\n" for t in state.timings))
-    return SlamResult(summary, frames, odometry, optimized)
+    return SlamResult(summary, frames, odometry, optimized, np.asarray(stamps, dtype=np.float64),
+                      [(c.i, c.j) for c in state.closer.constraints])
