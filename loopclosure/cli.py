@@ -120,6 +120,8 @@ def run(
     resume: bool = typer.Option(False, "--resume", help="continue from OUT/map.lcmap after an interruption"),
     prior_map: Optional[Path] = typer.Option(None, "--map", help="start from a saved map: SOURCE is a new session"),
     save_map: bool = typer.Option(False, "--save-map", help="write OUT/map.lcmap at the end"),
+    batch: int = typer.Option(1, min=1, help="frames whose descriptors and features are computed together "
+                              "(faster on a GPU; on this kind of CPU slower per image)"),
 ) -> None:
     """Detect loop closures in an image sequence; write loops.txt, img2loc.txt and summary.json."""
     from rich.markup import escape
@@ -164,7 +166,7 @@ def run(
 
         on_frame.loops = 0
         try:
-            result = run_sequence(frames, cfg, on_frame=on_frame, strict=strict, prior_map=prior_map,
+            result = run_sequence(frames, cfg, on_frame=on_frame, strict=strict, prior_map=prior_map, batch=batch,
                                   checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
                                   stop=stop.is_set, stop_checkpoint=kept, on_start=on_start)
         except RunInterrupted as stopped:

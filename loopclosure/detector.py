@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import time
 from contextlib import contextmanager
-from typing import Callable, Iterator
+from dataclasses import dataclass
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -74,14 +75,22 @@ def resolve_plugin_name(kind: str, name: str, descriptor_kind: str) -> str:
     return AUTO_PLUGINS[kind][descriptor_kind] if name == "auto" else name
 
 
-def _check_kinds(features: LocalFeatures, matcher: Matcher, index) -> None:
-    for what, plugin in (("matcher", matcher), ("index", index)):
-        if features.descriptor_kind not in plugin.descriptor_kinds:
-            raise PluginError(
-                f"{what} plugin {getattr(plugin, 'name', type(plugin).__name__)!r} takes "
-                f"{'/'.join(plugin.descriptor_kinds)} descriptors but features plugin {features.name!r} gives "
-                f"{features.descriptor_kind} ones; set {what}.name to auto or to one for {features.descriptor_kind} "
-                "descriptors (loopclosure plugins)")
+def _check_kinds(features: LocalFeatures, plugin, what: str, name: str) -> None:
+    if features.descriptor_kind not in plugin.descriptor_kinds:
+        raise PluginError(
+            f"{what} plugin {name!r} takes {'/'.join(plugin.descriptor_kinds)} descriptors but features plugin "
+            f"{features.name!r} gives {features.descriptor_kind} ones; set {what}.name to auto or to one for "
+            f"{features.descriptor_kind} descriptors (loopclosure plugins)")
+
+
+@dataclass
+class Described:
+    """A frame's global descriptor and local features (or why it is skipped), and what they cost."""
+
+    descriptor: np.ndarray | None
+    features: Features | None
+    skipped: str | None
+    timings: dict[str, float]
 
 
 class LoopDetector:
@@ -105,7 +114,8 @@ class LoopDetector:
         self.matcher: Matcher = matcher or plugins.create(
             "matcher", resolve_plugin_name("matcher", c.matcher.name, kind), **c.matcher.options)
         self._index_spec = plugins.get_spec("index", resolve_plugin_name("index", c.index.name, kind))
-        _check_kinds(self.features, self.matcher, self._new_index())
+        _check_kinds(self.features, self.matcher, "matcher", self.matcher.name)
+        _check_kinds(self.features, self._new_index(), "index", self._index_spec.name)
         self.params = c.detector
         self.calibration = None
         if self.params.t_nn == "auto":
@@ -149,43 +159,74 @@ class LoopDetector:
     # --- the online API -------------------------------------------------------------------
 
     def process(self, image: np.ndarray | Frame, index: int | None = None, name: str = "",
-                timestamp: float | None = None) -> FrameResult:
+                timestamp: float | None = None, described: "Described | None" = None) -> FrameResult:
         """Process the next frame; return its location, the verified loop if any, and stage timings.
 
         ``timestamp`` (seconds) measures the recent window in time: give it for a live camera.
+        ``described`` is the frame's descriptor and features computed ahead (``describe_batch``).
         """
         frame = image if isinstance(image, Frame) else Frame(
             index=self._next_index if index is None else index, image=image, name=name, timestamp=timestamp)
         self._next_index = frame.index + 1
-        timings: dict[str, float] = {}
-        with _timed(timings, "descriptor"):
-            frame.image = to_uint8(np.asarray(frame.image))
-            try:
-                raw = self.descriptor.describe(frame)
-            except Exception as exc:  # one bad frame must not end a long run: skip it, say why
-                return self._skip(frame, f"descriptor plugin {self.descriptor.name!r} failed: "
-                                  f"{type(exc).__name__}: {exc}", timings)
-            g = _check_descriptor(raw, self.descriptor, frame)
-        if not np.all(np.isfinite(g)):
-            return self._skip(frame, f"descriptor plugin {self.descriptor.name!r} returned non-finite values", timings)
-        with _timed(timings, "features"):
-            try:
-                raw_feats = self.features.extract(to_gray(frame.image))
-            except Exception as exc:
-                return self._skip(frame, f"features plugin {self.features.name!r} failed: "
-                                  f"{type(exc).__name__}: {exc}", timings)
-            feats = _check_features(raw_feats, self.features, frame)
-        if len(feats) == 0:
-            return self._skip(frame, "no keypoints", timings)
-
+        frame.image = to_uint8(np.asarray(frame.image))
+        d = described if described is not None else self._describe(frame)
+        timings = dict(d.timings)
+        if d.skipped is not None:
+            return self._skip(frame, d.skipped, timings)
         saved_belief = self.filter.belief.copy()
         try:
-            result = self._detect(frame, g, feats, timings)
+            result = self._detect(frame, d.descriptor, d.features, timings)
         except BaseException:
             self.filter.belief = saved_belief  # a failed frame leaves the state as it was
             raise
         result.timings_ms = timings
         return result
+
+    def describe_batch(self, frames: Sequence[Frame]) -> list["Described"]:
+        """The global descriptors and local features of several frames, through the plugins' batch calls
+        (``process(frame, described=...)`` then takes each); the stage times are shared equally.
+        A batch a plugin cannot take is described frame by frame, so one bad frame skips only itself."""
+        for frame in frames:
+            frame.image = to_uint8(np.asarray(frame.image))
+        try:
+            t0 = time.perf_counter()
+            raw = self.descriptor.describe_batch(frames)
+            t1 = time.perf_counter()
+            feats = self.features.extract_batch([to_gray(f.image) for f in frames])
+            t2 = time.perf_counter()
+            out = []
+            for k, frame in enumerate(frames):
+                timings = {"descriptor": (t1 - t0) * 1000 / len(frames), "features": (t2 - t1) * 1000 / len(frames)}
+                out.append(self._checked(frame, np.asarray(raw)[k], feats[k], timings))
+            return out
+        except Exception:  # e.g. one unreadable image in the batch: each frame alone says which
+            return [self._describe(frame) for frame in frames]
+
+    def _describe(self, frame: Frame) -> "Described":
+        timings: dict[str, float] = {}
+        with _timed(timings, "descriptor"):
+            try:
+                raw = self.descriptor.describe(frame)
+            except Exception as exc:  # one bad frame must not end a long run: skip it, say why
+                return Described(None, None, f"descriptor plugin {self.descriptor.name!r} failed: "
+                                 f"{type(exc).__name__}: {exc}", timings)
+        with _timed(timings, "features"):
+            try:
+                raw_feats = self.features.extract(to_gray(frame.image))
+            except Exception as exc:
+                return Described(None, None, f"features plugin {self.features.name!r} failed: "
+                                 f"{type(exc).__name__}: {exc}", timings)
+        return self._checked(frame, raw, raw_feats, timings)
+
+    def _checked(self, frame: Frame, raw: np.ndarray, raw_feats: Features, timings: dict[str, float]) -> "Described":
+        g = _check_descriptor(raw, self.descriptor, frame)
+        if not np.all(np.isfinite(g)):
+            return Described(None, None, f"descriptor plugin {self.descriptor.name!r} returned non-finite values",
+                             timings)
+        feats = _check_features(raw_feats, self.features, frame)
+        if len(feats) == 0:
+            return Described(None, None, "no keypoints", timings)
+        return Described(g, feats, None, timings)
 
     @staticmethod
     def _skip(frame: Frame, reason: str, timings: dict[str, float]) -> FrameResult:

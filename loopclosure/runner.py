@@ -103,8 +103,12 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
         strict: bool = False, prior_map: Path | None = None, checkpoint: Path | None = None,
         checkpoint_every: int = 0, resume: bool = False, detector: LoopDetector | None = None,
         stop: Callable[[], bool] | None = None, stop_checkpoint: Path | None = None,
-        on_start: StartCallback | None = None) -> RunResult:
+        on_start: StartCallback | None = None, batch: int = 1) -> RunResult:
     """Run the detector over every frame of ``source``.
+
+    With ``batch`` > 1 the frames are read that many at a time and their global descriptors and
+    local features computed together (the plugins' batch calls: faster on a GPU; on a CPU a batch
+    is often slower per image), then processed one by one as always.
 
     Unreadable frames are skipped and recorded. With ``checkpoint``, the whole state is saved
     there every ``checkpoint_every`` frames and at the end; ``resume`` continues from it, and
@@ -146,22 +150,24 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
     total = len(source)
     if on_start:
         on_start(start, total)
+    if batch < 1:
+        raise ValueError("batch must be >= 1")
+    ahead: dict[int, tuple] = {}  # frame -> (frame, described) or (None, the read error)
     for i in range(start, total):
         if stop is not None and stop():  # between frames, where the state is whole
             kept = checkpoint or stop_checkpoint
             if kept is not None:
                 save(i, kept)
             raise RunInterrupted(i, total, kept)
-        try:
-            frame = source[i]
-        except InputError as exc:
-            if strict:
-                raise
-            frame, result = None, FrameResult(index=offset + i, location=None, skipped=str(exc))
+        if i not in ahead:
+            ahead = _read_ahead(source, detector, i, min(total, i + batch), offset, strict)
+        frame, described = ahead.pop(i)
+        if frame is None:
+            exc = described
+            result = FrameResult(index=offset + i, location=None, skipped=str(exc))
             name = Path(exc.path).name if getattr(exc, "path", None) else ""
         else:
-            frame.index = offset + i
-            result = detector.process(frame)
+            result = detector.process(frame, described=described)
             name = frame.name
         records.append(record_of(result, name))
         if on_frame:
@@ -175,6 +181,27 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
                for r in records[session_start:] if r["skipped"]]
     return RunResult(results, [r["name"] for r in records], len(detector.map), time.perf_counter() - t0,
                      detector.recent_window, detector.t_nn, skipped, session_start)
+
+
+def _read_ahead(source, detector: LoopDetector, first: int, stop: int, offset: int, strict: bool) -> dict[int, tuple]:
+    """Frames [first, stop) read and, for more than one, described together; a frame that cannot be
+    read carries its InputError instead (raised at once with ``strict``)."""
+    out: dict[int, tuple] = {}
+    frames = []
+    for i in range(first, stop):
+        try:
+            frame = source[i]
+        except InputError as exc:
+            if strict:
+                raise
+            out[i] = (None, exc)
+            continue
+        frame.index = offset + i
+        frames.append((i, frame))
+    described = detector.describe_batch([f for _, f in frames]) if len(frames) > 1 else [None] * len(frames)
+    for (i, frame), d in zip(frames, described):
+        out[i] = (frame, d)
+    return out
 
 
 def _check_same_config(saved: dict, config: Config, path: Path) -> None:
