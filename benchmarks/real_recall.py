@@ -69,7 +69,7 @@ def sets(tmp: Path) -> dict[str, dict]:
     return out
 
 
-def measure(name: str, spec: dict, descriptor: str, work: Path) -> dict:
+def measure(name: str, spec: dict, descriptor: str, work: Path, features: str = "orb") -> dict:
     from loopclosure.config import load_config
     from loopclosure.datasets import open_source
     from loopclosure.evaluation.groundtruth import load_ground_truth
@@ -80,14 +80,14 @@ def measure(name: str, spec: dict, descriptor: str, work: Path) -> dict:
 
     from loopclosure.recent import RecentWindowWarning
 
-    config = load_config(None, [f"descriptor.name={descriptor}"])
+    config = load_config(None, [f"descriptor.name={descriptor}", f"features.name={features}"])
     source = open_source(spec["source"])
     with warnings.catch_warnings():  # KITTI 07's 16 s lie inside the window by design: said in the table
         warnings.simplefilter("ignore", RecentWindowWarning)
         result = run(source, config)
-    folder = work / f"{name}-{descriptor}"
+    folder = work / f"{name}-{descriptor}-{features}"
     summary = write_run(result, config, folder)
-    row = {"set": name, "descriptor": descriptor, "frames": summary["frames"], "locations": summary["locations"],
+    row = {"set": name, "descriptor": descriptor, "features": features, "frames": summary["frames"], "locations": summary["locations"],
            "loops": summary["loops"], "t_nn": summary["t_nn"],
            "per_frame_ms": {k: summary["per_frame_ms"][k] for k in ("median", "p95")},
            "stage_ms": {k: v["median"] for k, v in summary["stage_ms"].items()},
@@ -104,15 +104,15 @@ def measure(name: str, spec: dict, descriptor: str, work: Path) -> dict:
 
 
 def table(rows: list[dict], skipped: dict[str, str]) -> str:
-    lines = ["| set | descriptor | loop queries found | false loops | locations | ms/frame median | p95 | iBoW-LCD (quoted) |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| set | descriptor | features | loop queries found | false loops | locations | ms/frame median | p95 | iBoW-LCD (quoted) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         found = f"{r['found']}/{r['queries_with_loops']}" if "found" in r else "no revisit"
-        peer = PEER.get(r["set"], {}).get("default", "") if r["descriptor"] == "phog" else ""
-        lines.append(f"| {r['set']} | {r['descriptor']} | {found} | {r['false_loops']} | {r['locations']} | "
+        peer = PEER.get(r["set"], {}).get("default", "") if (r["descriptor"], r["features"]) == ("phog", "orb") else ""
+        lines.append(f"| {r['set']} | {r['descriptor']} | {r['features']} | {found} | {r['false_loops']} | {r['locations']} | "
                      f"{r['per_frame_ms']['median']:.1f} | {r['per_frame_ms']['p95']:.1f} | {peer} |")
     for name, why in skipped.items():
-        lines.append(f"| {name} | (skipped: {why}) | | | | | | |")
+        lines.append(f"| {name} | (skipped: {why}) | | | | | | | |")
     return "\n".join(lines) + "\n"
 
 
@@ -122,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--table", type=Path, default=None, help="also write the markdown table here")
     ap.add_argument("--sets", nargs="+", default=None, help="only these sets (rtabmap rtabmap-160 nordland kitti07)")
     ap.add_argument("--descriptors", nargs="+", default=DESCRIPTORS)
+    ap.add_argument("--features", nargs="+", default=["orb"],
+                    help="local features; each extra one runs with phog only (e.g. --features orb xfeat)")
     args = ap.parse_args(argv)
 
     from loopclosure.io import atomic_write_text
@@ -137,11 +139,13 @@ def main(argv: list[str] | None = None) -> int:
                 skipped[name] = spec["skipped"]
                 print(f"{name}: skipped ({spec['skipped']})", file=sys.stderr)
                 continue
-            for descriptor in args.descriptors:
-                row = measure(name, spec, descriptor, tmp)
+            runs = [(d, "orb") for d in args.descriptors if "orb" in args.features]
+            runs += [("phog", f) for f in args.features if f != "orb"]
+            for descriptor, features in runs:
+                row = measure(name, spec, descriptor, tmp, features)
                 rows.append(row)
                 found = f"{row['found']}/{row['queries_with_loops']}" if "found" in row else "-"
-                print(f"{name:12s} {descriptor:12s} found {found:6s} false {row['false_loops']:2d} "
+                print(f"{name:12s} {descriptor:12s} {features:6s} found {found:6s} false {row['false_loops']:2d} "
                       f"locations {row['locations']:4d} {row['per_frame_ms']['median']:6.1f} ms/frame",
                       file=sys.stderr, flush=True)
     result = {"benchmark": "real_recall", "margin": MARGIN, "machine": platform.processor() or platform.machine(),

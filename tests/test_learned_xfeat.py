@@ -39,7 +39,7 @@ def test_a_small_image_is_enlarged_and_its_keypoints_come_back_in_its_pixels(xfe
     image = textured_image(5, (240, 320))
     small = cv2.resize(image, (160, 120), interpolation=cv2.INTER_AREA)
     f = xfeat.extract(small)
-    assert len(f) > 300  # a 160x120 image holds at most 300 grid cells; enlarged it gives more
+    assert len(f) > 600  # a 160x120 image holds at most 300 grid cells; enlarged it gives about 1,000
     assert f.points[:, 0].max() < 160 and f.points[:, 1].max() < 120 and f.size == (160, 120)
 
 
