@@ -16,8 +16,17 @@ import typer
 
 from .errors import LoopClosureError, LoopClosureWarning
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+# Help is click's plain layout: it wraps at the terminal's width (up to HELP_WIDTH) and never cuts an option's
+# name, and a flag shows no value type. Plugins' command groups take the same settings (HELP_SETTINGS).
+HELP_WIDTH = 120
+HELP_SETTINGS = {"rich_markup_mode": None, "context_settings": {"max_content_width": HELP_WIDTH}}
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, **HELP_SETTINGS,
                   help="Hierarchical visual loop closure (HTMap) with pluggable global descriptors.")
+
+# the built-in dataset layouts (loopclosure.datasets.BUILTIN); a test keeps this list complete
+SOURCE_HELP = ("a folder of images (natural order) or NAME:PATH[?key=value&...] for a dataset layout, NAME one of "
+               "folder, kitti, citycentre, newcollege, stlucia, nordland, sim, or a plugin's (loopclosure plugins); "
+               "e.g. kitti:sims/s3/sequences/00")
 
 # Core subsystems that add commands; each module has register(app). Plugins use the register_commands hook.
 COMMAND_MODULES = [
@@ -104,13 +113,13 @@ def build_config(config_file: Optional[Path], descriptor: Optional[str], feature
 
 @app.command()
 def run(
-    source: str = typer.Argument(..., help="a folder of images (natural order) or NAME:PATH, e.g. kitti:seq/00"),
+    source: str = typer.Argument(..., help=SOURCE_HELP),
     out: Path = typer.Option(..., "--out", "-o", help="run folder to write"),
     descriptor: Optional[str] = typer.Option(None, help="global descriptor plugin, options as NAME?k=v&k=v, e.g. "
                                              "netvlad?weights=fit.npz [default: phog]"),
     features: Optional[str] = typer.Option(None, help="local features plugin, options as NAME?k=v [default: orb]"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML/JSON configuration file, or a shipped preset: large-scale"),
-    set_: Optional[List[str]] = typer.Option(None, "--set", help="override a key, e.g. --set t_nn=0.3"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", metavar="KEY=VALUE", help="override a key, e.g. --set t_nn=0.3"),
     flat: bool = typer.Option(False, "--flat", help="search every past image, without locations (a baseline)"),
     fps: Optional[float] = typer.Option(None, min=0.001, help="frame rate of a folder source [default: from a "
                                         "times.txt beside the images, else unknown]"),
@@ -120,7 +129,10 @@ def run(
     prior_map: Optional[Path] = typer.Option(None, "--map", help="start from a saved map: SOURCE is a new session"),
     save_map: bool = typer.Option(False, "--save-map", help="write OUT/map.lcmap at the end"),
 ) -> None:
-    """Detect loop closures in an image sequence; write loops.txt, img2loc.txt and summary.json."""
+    """Detect loop closures in an image sequence.
+
+    Writes loops.txt, img2loc.txt, frames.jsonl, summary.json and config.yaml into OUT.
+    """
     from rich.markup import escape
 
     from .datasets import open_source
@@ -148,8 +160,9 @@ def run(
     with progress_bar("detecting") as bar, stop_on_ctrl_c(bar.console) as stop:
         task = bar.add_task("frames", total=len(frames), info="")
 
-        def on_start(first, total):
-            bar.update(task, completed=first)
+        def on_start(first, total, loops):
+            on_frame.loops = loops  # the count goes on from the checkpoint's, and ends at summary.json's
+            bar.update(task, completed=first, info=f"loops {loops}")
             if first:
                 bar.console.print(f"resuming from frame {first} of {total} ({checkpoint})", highlight=False,
                                   soft_wrap=True)
@@ -191,7 +204,10 @@ def run(
 
 @app.command("plugins")
 def list_plugins(as_json: bool = typer.Option(False, "--json", help="print a JSON list")) -> None:
-    """List the registered plugins: kind, name and the distribution that provides each."""
+    """List the plugins and dataset loaders.
+
+    Each with its kind, name and the distribution that provides it.
+    """
     from . import plugins
 
     specs = plugins.list_plugins()

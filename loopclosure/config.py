@@ -105,9 +105,38 @@ class Config(_Section):
 def _describe(exc: ValidationError) -> str:
     parts = []
     for err in exc.errors():
-        key = ".".join(str(p) for p in err["loc"])
-        parts.append(f"{key}: {err['msg']}")
+        loc = tuple(str(p) for p in err["loc"])
+        key = ".".join(loc)
+        parts.append(f"{key}: {_unknown_key(loc) if err['type'] == 'extra_forbidden' else err['msg']}")
     return "; ".join(parts)
+
+
+def _unknown_key(loc: tuple[str, ...]) -> str:
+    """Why a key is unknown, and where it may belong: the section that holds it, or the nearest spelling."""
+    import difflib
+
+    sections = {name: field.annotation for name, field in Config.model_fields.items()}
+    plugin_sections = [name for name, model in sections.items() if model is PluginChoice]
+    detector_keys = sorted(DetectorConfig.model_fields)
+    if len(loc) == 1:  # a top-level key: a section, or (with --set) a bare detector key
+        name = loc[0]
+        if name in DetectorConfig.model_fields:
+            return f"not a section; {name} is a detector key, set it as detector.{name}"
+        close = difflib.get_close_matches(name, list(sections) + detector_keys, n=1)
+        hint = ""
+        if close:
+            hint = f"; did you mean {close[0]!r}?" if close[0] in sections else f"; did you mean detector key {close[0]!r}?"
+        return f"unknown key (sections: {', '.join(sections)}; detector keys may drop 'detector.'){hint}"
+    section, name = loc[0], loc[1]
+    if section in plugin_sections:
+        if name in DetectorConfig.model_fields:
+            return f"{name} is a detector key: detector.{name}"
+        return (f"a {section} section holds only name and options; a plugin option goes under "
+                f"{section}.options.{name}")
+    if name in PluginChoice.model_fields:
+        return f"the plugins are chosen in the {', '.join(plugin_sections)} sections ({plugin_sections[0]}.{name})"
+    close = difflib.get_close_matches(name, detector_keys, n=1)
+    return f"unknown detector key" + (f"; did you mean {section}.{close[0]}?" if close else "")
 
 
 def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:

@@ -114,8 +114,12 @@ def registry() -> dict[str, dict[str, PluginSpec]]:
 
 
 def list_plugins() -> list[PluginSpec]:
-    """All registered plugins, sorted by kind and name."""
-    return [spec for kind in KINDS for _, spec in sorted(registry()[kind].items())]
+    """All registered plugins, sorted by kind and name; the dataset kind includes the built-in loaders."""
+    from .datasets import builtin_specs
+
+    found = {kind: dict(specs) for kind, specs in registry().items()}
+    found["dataset"].update({spec.name: spec for spec in builtin_specs()})  # a built-in name is the built-in loader
+    return [spec for kind in KINDS for _, spec in sorted(found[kind].items())]
 
 
 def get_spec(kind: str, name: str) -> PluginSpec:
@@ -132,6 +136,7 @@ def get_spec(kind: str, name: str) -> PluginSpec:
 def create(kind: str, name: str, **options: Any) -> Any:
     """Build the plugin of this kind and name with its options."""
     spec = get_spec(kind, name)
+    check_options(kind, name, **options)  # a missing or unknown option is named, not a Python signature error
     try:
         return spec.factory(**options)
     except PluginError:
@@ -153,6 +158,13 @@ def check_options(kind: str, name: str, **options: Any) -> None:
         signature = inspect.signature(spec.factory)
     except (TypeError, ValueError):  # a builtin or C factory: nothing to inspect
         return
+    named = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    missing = [p.name for p in signature.parameters.values()
+               if p.kind in named and p.default is inspect.Parameter.empty and p.name not in options]
+    if missing:
+        given = "&".join([f"{k}=..." for k in missing])
+        raise PluginError(f"{kind} plugin {name!r} needs the option{'s' if len(missing) > 1 else ''} "
+                          f"{' and '.join(missing)}: give {name}?{given}")
     try:
         signature.bind(**options)
     except TypeError as exc:

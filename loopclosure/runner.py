@@ -17,7 +17,8 @@ from .io import atomic_write_text, format_loops
 from .types import Frame, FrameResult, LoopClosure
 
 FrameCallback = Callable[[int, int, FrameResult], None]  # (done, total, result)
-StartCallback = Callable[[int, int], None]  # (first frame to process, total): > 0 when resumed
+# (first frame to process: > 0 when resumed, total, loops already closed: those of the checkpoint or map's frames)
+StartCallback = Callable[[int, int, int], None]
 MAP_FILE = "map.lcmap"
 # what `eval` and `analyze` derive from a run folder: stale, and removed, once the folder holds a new run
 DERIVED_FILES = ("eval.json", "analysis.json")
@@ -115,7 +116,9 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
 
     ``stop`` is asked before each frame (e.g. after Ctrl-C); when it says so, the state is saved
     to ``checkpoint`` (or ``stop_checkpoint``), so that ``resume`` can go on from there, and
-    ``RunInterrupted`` says where. ``on_start(first, total)`` reports the first frame to process.
+    ``RunInterrupted`` says where. ``on_start(first, total, loops)`` reports the first frame to process and the
+    loops of the frames before it (a checkpoint's or a prior map's), so that a count shown per frame ends at the
+    summary's ``loops``.
     """
     from .persistence import load_map, save_map
 
@@ -145,7 +148,7 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
     t0 = time.perf_counter()
     total = len(source)
     if on_start:
-        on_start(start, total)
+        on_start(start, total, sum(1 for r in records if r["loop"]))
     for i in range(start, total):
         if stop is not None and stop():  # between frames, where the state is whole
             kept = checkpoint or stop_checkpoint

@@ -27,9 +27,12 @@ def slam(
     local_map: int = typer.Option(1, help="loop target = scan plus this many neighbouring keyframes per side"),
     max_frames: Optional[int] = typer.Option(None, help="stop after this many frames"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="detector YAML/JSON configuration, or a shipped preset: large-scale"),
-    set_: Optional[List[str]] = typer.Option(None, "--set", help="override a detector key, e.g. --set t_inliers=30"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", metavar="KEY=VALUE", help="override a detector key, e.g. --set t_inliers=30"),
 ) -> None:
-    """Loop-closing SLAM: KISS-ICP odometry, HTMap visual loops verified by ICP, GTSAM iSAM2 pose graph."""
+    """Loop-closing SLAM on a KITTI-layout folder.
+
+    KISS-ICP odometry, HTMap visual loops verified by ICP, a GTSAM iSAM2 pose graph; results in OUT.
+    """
     from dataclasses import replace
 
     from loopclosure.cli import build_config, console, progress_bar

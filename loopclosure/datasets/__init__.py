@@ -26,6 +26,16 @@ BUILTIN: dict[str, str] = {
     "nordland": "loopclosure.datasets.nordland:Nordland",
     "sim": "loopclosure.sim.source:open_sim",
 }
+# what `loopclosure plugins` says of each
+DESCRIPTIONS: dict[str, str] = {
+    "folder": "a folder of images in natural order (2.jpg before 10.jpg); the frame rate from a times.txt beside them",
+    "kitti": "KITTI odometry sequence: image_2 or image_0, calib.txt, times.txt, poses",
+    "citycentre": "City Centre (Cummins & Newman): left and right images joined side by side",
+    "newcollege": "New College (Cummins & Newman): left and right images joined side by side",
+    "stlucia": "St Lucia: an image folder with its GPS or pose file",
+    "nordland": "Nordland: summer then winter as one sequence (winter revisits summer); step, scale, seasons",
+    "sim": "a drive written by loopclosure sim (or sim:memory?frames=N&seed=S), with its ground-truth loops",
+}
 
 
 class FrameSource(Protocol):
@@ -43,6 +53,20 @@ def available() -> list[str]:
     from .. import plugins
 
     return sorted(set(BUILTIN) | set(plugins.registry()["dataset"]))
+
+
+def builtin_specs():
+    """The built-in loaders as ``PluginSpec`` rows for ``loopclosure plugins`` (nothing is imported)."""
+    from importlib import metadata
+
+    from ..plugins import PluginSpec
+
+    try:
+        version = metadata.version("loopclosure")
+    except metadata.PackageNotFoundError:  # run from a source tree without installing
+        version = ""
+    return [PluginSpec("dataset", name, _factory, DESCRIPTIONS.get(name, ""), target.partition(":")[0],
+                       "loopclosure", version) for name, target in sorted(BUILTIN.items())]
 
 
 def _factory(name: str):

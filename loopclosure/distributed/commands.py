@@ -8,13 +8,14 @@ from typing import Optional
 
 import typer
 
+from ..cli import SOURCE_HELP
 
 def register(app: typer.Typer) -> None:
     app.command("describe")(describe_command)
 
 
 def describe_command(
-    source: str = typer.Argument(..., help="a folder of images or NAME:PATH?options"),
+    source: str = typer.Argument(..., help=SOURCE_HELP),
     descriptor: str = typer.Option(..., "--descriptor", "-d", help="global descriptor plugin; options as NAME?k=v"),
     out: Path = typer.Option(..., "--out", "-o", help="FILE.npz (descriptors + image names) or FILE.npy"),
     ray: Optional[str] = typer.Option(None, "--ray", help="run shards as Ray tasks: HEAD:PORT, 'auto' (the "
@@ -23,7 +24,10 @@ def describe_command(
     shard: int = typer.Option(512, "--shard", min=1, help="images per Ray task (with --ray)"),
     cpus_per_task: int = typer.Option(1, "--cpus-per-task", min=1, help="CPUs each Ray task reserves (with --ray)"),
 ) -> None:
-    """Compute a descriptor for every image; write OUT and OUT.json (the spec that reads it back)."""
+    """Compute a descriptor for every image.
+
+    Writes OUT and OUT.json (the spec that reads it back with the precomputed plugin).
+    """
     from ..cli import console, progress_bar
     from ..errors import InputError
     from .describe import SUFFIXES, describe_source, write_descriptors

@@ -8,6 +8,7 @@ from typing import List, Optional
 
 import typer
 
+from ..cli import SOURCE_HELP
 
 def register(app: typer.Typer) -> None:
     app.command("eval")(eval_command)
@@ -24,7 +25,10 @@ def eval_command(
     prefix: bool = typer.Option(False, "--prefix", help="score a run over the first N frames of a sequence against "
                                 "the first N images of its longer ground truth (otherwise a length mismatch is an error)"),
 ) -> None:
-    """Score a run against a ground truth; print and write RUN_DIR/eval.json."""
+    """Score a run against a ground truth.
+
+    Prints precision, recall, tp/fp/tn/fn, FPLC and runtime, and writes them to RUN_DIR/eval.json.
+    """
     from ..cli import console
     from ..io import atomic_write_text
     from .groundtruth import load_ground_truth
@@ -61,7 +65,7 @@ def _previous_settings(eval_file: Path) -> str | None:
 
 
 def sweep_command(
-    source: str = typer.Argument(..., help="a folder of images or NAME:PATH?options"),
+    source: str = typer.Argument(..., help=SOURCE_HELP),
     gt: str = typer.Option(..., "--gt", help="ground truth of SOURCE (same frames)"),
     descriptor: List[str] = typer.Option(..., "--descriptor", "-d", help="descriptor, repeatable; options as NAME?k=v"),
     param: Optional[List[str]] = typer.Option(None, "--param", "-p",
@@ -70,19 +74,23 @@ def sweep_command(
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="runs in parallel (local processes)"),
     ray: Optional[str] = typer.Option(None, "--ray", help="run the grid points as tasks on a Ray cluster: HEAD:PORT, "
                                       "'auto' (the cluster started on this machine) or 'local'; needs loopclosure[ray]"),
-    margin: int = typer.Option(10, "--margin", "-m"),
+    margin: int = typer.Option(10, "--margin", "-m", help="frames of tolerance around a match (50 for St Lucia)"),
     locations: str = typer.Option("10:250", help="LO:HI locations that t_nn=auto aims to span"),
     oracle: bool = typer.Option(False, help="also run each point with the ground-truth location proposals"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="base configuration (YAML/JSON file, or a shipped preset: large-scale)"),
-    set_: Optional[List[str]] = typer.Option(None, "--set", help="base configuration override key=value"),
+    set_: Optional[List[str]] = typer.Option(None, "--set", metavar="KEY=VALUE", help="base configuration override key=value"),
 ) -> None:
-    """Run a grid of descriptors x parameters; write results.csv, PNG plots and index.html."""
+    """Run a grid of descriptors x parameters.
+
+    Writes one run folder per grid point, results.csv, the PNG plots and index.html into OUT.
+    """
     import yaml
 
+    from .. import plugins
     from ..cli import build_config, console, progress_bar
     from ..errors import ConfigError, InputError, LoopClosureError
     from ..io import atomic_write_text, check_output_folder
-    from .grid import AutoRange, GridPoint, expand_grid, parse_param
+    from .grid import AutoRange, GridPoint, descriptor_choice, expand_grid, parse_param
     from .sweep import run_points, write_report
 
     check_output_folder(out)
@@ -91,6 +99,9 @@ def sweep_command(
 
         require_ray()  # a missing extra is reported before any work
     base = json.loads(build_config(config, None, None, set_).model_dump_json())
+    for spec in descriptor:  # an unknown descriptor, or one missing its options, before any run
+        name, options = descriptor_choice(spec)
+        plugins.check_options("descriptor", name, **options)
     from ..datasets import open_source
     from .groundtruth import load_ground_truth
     from .runs import length_mismatch
@@ -170,7 +181,10 @@ def analyze_command(
     t_ci: Optional[int] = typer.Option(None, "--t-ci", help="set t_ci directly"),
     max_images: int = typer.Option(400, help="images in the distance matrix and t-SNE (evenly subsampled)"),
 ) -> None:
-    """Continuity/distinctiveness report and plots (images per location, distance matrix, t-SNE)."""
+    """Continuity and distinctiveness of a run, with plots.
+
+    Writes RUN_DIR/analysis.json and RUN_DIR/analysis/ (images per location, distance matrix, t-SNE, index.html).
+    """
     from ..cli import console
     from ..io import atomic_write_text
     from .analysis import ContinuitySettings
@@ -178,20 +192,24 @@ def analyze_command(
 
     settings = ContinuitySettings(fps=fps or 10.0, speed=speed, extent=extent, t_ci=t_ci)
     report = analyze_run(run_dir, gt, source, settings, max_images, fps_given=fps is not None,
-                         status=lambda text: console().print(text))
+                         status=lambda text: console().print(text, highlight=False, soft_wrap=True))
     atomic_write_text(Path(run_dir) / "analysis.json", json.dumps(report, indent=2) + "\n")
     typer.echo(json.dumps({k: v for k, v in report.items() if k != "plots"}, indent=2))
     console().print(f"plots -> {Path(run_dir) / 'analysis' / 'index.html'}")
 
 
 def time_descriptors_command(
-    source: str = typer.Argument(..., help="images; the first one is described"),
-    repeats: int = typer.Option(5, min=1),
-    batch: int = typer.Option(8, min=1),
+    source: str = typer.Argument(..., help="images (a folder or NAME:PATH); the first one is described"),
+    repeats: int = typer.Option(5, min=1, help="timed calls of describe per descriptor (half as many batches); "
+                                "the median is reported"),
+    batch: int = typer.Option(8, min=1, help="images per describe_batch call in the batched timing"),
     descriptor: Optional[List[str]] = typer.Option(None, "--descriptor", "-d", help="only these (default: all)"),
     out: Optional[Path] = typer.Option(None, "--out", "-o", help="write the JSON here too"),
 ) -> None:
-    """Descriptor compute time per image, single and batched, for every installed global descriptor."""
+    """Time every installed global descriptor.
+
+    Compute time per image, one image at a time and batched; printed as JSON.
+    """
     from ..cli import console
     from ..datasets import open_source
     from ..io import atomic_write_text

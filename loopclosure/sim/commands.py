@@ -34,7 +34,10 @@ def register(app: typer.Typer) -> None:
         lidar: bool = typer.Option(True, "--lidar/--no-lidar", help="also write LiDAR scans (velodyne)"),
         workers: int = typer.Option(1, "--workers", "-j", min=1, help="processes rendering frames"),
     ) -> None:
-        """Generate a synthetic drive: camera, labels, LiDAR, poses and ground-truth loops."""
+        """Generate a synthetic drive in the KITTI layout.
+
+        Camera, labels, LiDAR, poses and the ground-truth loops, seeded: the same seed gives the same bytes.
+        """
         from ..cli import console, progress_bar
         from ..io import check_output_folder
         from .sequence import SimConfig, SimSequence
@@ -60,9 +63,12 @@ def register(app: typer.Typer) -> None:
         frames: Optional[int] = typer.Option(None, "--frames", "-n", min=50, help="frames to generate (5 Hz) [default: 400]"),
         seed: Optional[int] = typer.Option(None, "--seed", help="world seed [default: the demo's]"),
         size: str = typer.Option("640x480", "--size", help="camera image size WIDTHxHEIGHT"),
-        set_: Optional[List[str]] = typer.Option(None, "--set", help="override a detector key, e.g. --set t_inliers=60"),
+        set_: Optional[List[str]] = typer.Option(None, "--set", metavar="KEY=VALUE", help="override a detector key, e.g. --set t_inliers=60"),
     ) -> None:
-        """Generate a small town, detect its loops and score them: writes summary.json and trajectory.png."""
+        """Detect and score the loops of a synthetic town.
+
+        Writes summary.json and trajectory.png into OUT (and slam/ with the SLAM integration installed).
+        """
         from ..cli import build_config, console, progress_bar
         from ..io import check_output_folder
         from . import demo as demo_module

@@ -43,16 +43,17 @@ def _lost(**options):
     return LostDescriptor(**options)
 
 
-def _precomputed(**options):
+# The required options are in the signature, so that a missing one is named before any work.
+def _precomputed(path: str, metric: str, **options):
     from .precomputed import PrecomputedDescriptor
 
-    return PrecomputedDescriptor(**options)
+    return PrecomputedDescriptor(path=path, metric=metric, **options)
 
 
-def _external(**options):
+def _external(function: str, dim: int, t_nn: float, **options):
     from .external import ExternalDescriptor
 
-    return ExternalDescriptor(**options)
+    return ExternalDescriptor(function=function, dim=dim, t_nn=t_nn, **options)
 
 
 def _frame_labels(**options):

@@ -7,7 +7,9 @@ from typing import List, Optional
 
 import typer
 
-train_app = typer.Typer(no_args_is_help=True, help="Train the learned global descriptors' weights.")
+from loopclosure.cli import HELP_SETTINGS
+
+train_app = typer.Typer(no_args_is_help=True, help="Train the learned global descriptors' weights.", **HELP_SETTINGS)
 
 
 @train_app.command("dipvae")
@@ -15,14 +17,14 @@ def train_dipvae(
     images: List[Path] = typer.Option(..., "--images", help="a folder of training images; repeat for more"),
     out: Path = typer.Option(..., "--out", "-o", help="weights file to write (.pt); a .json recipe goes beside it"),
     size: int = typer.Option(64, help="square input side: 64 (dipvae-r64) or 128 (dipvae-r128)"),
-    epochs: int = typer.Option(10, min=1),
-    batch_size: int = typer.Option(64, min=2),
-    lr: float = typer.Option(1e-3, min=0),
+    epochs: int = typer.Option(10, min=1, help="passes over the training images"),
+    batch_size: int = typer.Option(64, min=2, help="images per training step"),
+    lr: float = typer.Option(1e-3, min=0, help="Adam learning rate"),
     latent: int = typer.Option(128, min=1, help="embedding length"),
     lambda_od: float = typer.Option(10.0, help="DIP weight of the off-diagonal covariance entries"),
     lambda_d: float = typer.Option(100.0, help="DIP weight of the diagonal covariance entries"),
     beta: float = typer.Option(1.0, help="weight of the KL term"),
-    seed: int = typer.Option(0),
+    seed: int = typer.Option(0, help="seed of the initial weights, the shuffling and the augmentation"),
     max_per_folder: int = typer.Option(0, min=0, help="use an even subsample of at most this many images per folder"),
     equalize: bool = typer.Option(True, help="equalise each image's luminance histogram first (exposure-invariant)"),
     calibration_step: int = typer.Option(1, min=1, help="default t_nn: the median distance between images this "
@@ -31,7 +33,10 @@ def train_dipvae(
     resume: bool = typer.Option(True, help="continue from the checkpoint's last finished epoch"),
     device: Optional[str] = typer.Option(None, help="torch device [default: cuda when present, else cpu]"),
 ) -> None:
-    """Train a DIP-VAE encoder (seeded, resumable) and calibrate its default new-location threshold."""
+    """Train a DIP-VAE encoder.
+
+    Seeded and resumable; calibrates the encoder's default new-location threshold (t_nn) at the end.
+    """
     from loopclosure.cli import check_images, console, progress_bar
     from loopclosure.errors import ConfigError
     from loopclosure_plugins.learned.dipvae_train import TrainConfig, load_training_set, train
@@ -67,12 +72,15 @@ def train_netvlad(
     pca_dim: int = typer.Option(4096, min=1, help="PCA-whitened length (capped by the data's rank)"),
     max_per_folder: int = typer.Option(0, min=0, help="use an even subsample of at most this many images per folder"),
     features_per_image: int = typer.Option(50, min=1, help="local features per image fed to k-means"),
-    seed: int = typer.Option(0),
+    seed: int = typer.Option(0, help="seed of the feature subsample, k-means and the PCA"),
     calibration_step: int = typer.Option(1, min=1, help="default t_nn: the median distance between images this "
                                          "many apart in each folder (after --max-per-folder); 10: 1 s at 10 Hz"),
-    device: Optional[str] = typer.Option(None),
+    device: Optional[str] = typer.Option(None, help="torch device [default: cuda when present, else cpu]"),
 ) -> None:
-    """Fit NetVLAD cluster centres (k-means), PCA-whitening and the default thresholds on EfficientNet-Lite0 features."""
+    """Fit NetVLAD centres and PCA-whitening.
+
+    k-means cluster centres, PCA-whitening and the default thresholds, on EfficientNet-Lite0 features.
+    """
     from loopclosure.cli import check_images, console, progress_bar
     from loopclosure_plugins.learned.netvlad_fit import FitConfig, fit
 
