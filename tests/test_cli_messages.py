@@ -1,6 +1,6 @@
 """The command line explains itself: help on every option, at 80 columns without cutting; the dataset loaders
 among the plugins; a misspelt or misplaced key names where it belongs; a plugin missing its options names
-them; the progress bar's loop count ends at the summary's; the
+them; the progress bar's loop count ends at the summary's; ``analyze`` says the frame rate it assumes; the
 install prints no deprecation of the package's own metadata; the README's output folders are ignored by git."""
 
 from __future__ import annotations
@@ -183,6 +183,21 @@ def test_the_progress_bar_loop_count_ends_at_the_summary_also_after_resume(revis
     err = capsys.readouterr().err
     assert "resuming from frame 11 of 12" in err
     assert json.loads((resumed / "summary.json").read_text())["loops"] == 2 and _bar_loops(err) == 2
+
+
+def test_analyze_says_which_frame_rate_it_assumes(revisit, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert run_cli("run", str(revisit), "--out", str(out), *SETTINGS) == 0
+    capsys.readouterr()
+    assert run_cli("analyze", str(out), "--max-images", "12") == 0
+    err = capsys.readouterr().err
+    assert f"no frame rate known for {revisit}: t_ci assumes 10 frames/s (--fps sets it)" in err
+    assert json.loads((out / "analysis.json").read_text())["fps"] == {"value": 10.0, "from": "assumed"}
+    assert "10 frames/s (assumed" in (out / "analysis" / "index.html").read_text()
+    assert run_cli("analyze", str(out), "--fps", "20", "--max-images", "12") == 0
+    assert "assumes" not in capsys.readouterr().err
+    report = json.loads((out / "analysis.json").read_text())
+    assert report["fps"] == {"value": 20.0, "from": "--fps"} and report["continuity"]["t_ci"] == 10
 
 
 def test_the_package_metadata_builds_without_a_deprecation_warning():

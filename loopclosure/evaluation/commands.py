@@ -148,7 +148,7 @@ def sweep_command(
             outcome = run_points(points, source, gt, out, jobs, margin, base, on_done=done, on_failure=failed)
         rows, failures = outcome.rows, outcome.failures
     if rows:
-        write_report(rows, out, title=f"{source}")
+        write_report(rows, out, source, gt, margin)
         console().print(f"{len(rows)} runs -> {out / 'results.csv'}, {out / 'index.html'}")
     if failures:
         raise LoopClosureError(f"{len(failures)} of {len(points)} grid points failed (listed in "

@@ -8,6 +8,7 @@ that any executor can run the grid: local processes here, a cluster elsewhere. A
 from __future__ import annotations
 
 import csv
+import html
 import io
 import json
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -157,13 +158,44 @@ def write_results(rows: Sequence[dict], out: Path) -> Path:
     return path
 
 
-def write_report(rows: Sequence[dict], out: Path, title: str) -> list[Path]:
+# the page's table: (column of results.csv, heading, what it means)
+TABLE_COLUMNS = [
+    ("label", "descriptor", "the global descriptor plugin (and its options); (oracle): ground-truth proposals"),
+    ("t_nn", "t_nn (descriptor distance)", "the new-location threshold, in the descriptor's own distance"),
+    ("locations", "locations", "locations the run made"),
+    ("recall_at_100_precision", "recall at 100% precision", "fraction of loop queries closed at the right place "
+                                                              "with t_inliers raised until no loop is false"),
+    ("t_inliers_at_100_precision", "t_inliers for 100% precision (inliers)",
+     "the lowest inlier threshold at which no accepted loop is false"),
+    ("precision", "precision", "accepted loops that are true, at the run's t_inliers"),
+    ("recall", "recall", "loop queries closed at the right place, at the run's t_inliers"),
+    ("tp", "true loops (TP)", "queries whose accepted loop is true"),
+    ("fp", "false loops (FP)", "queries whose accepted loop is false"),
+    ("fn", "missed loops (FN)", "loop queries without a true accepted loop"),
+    ("tn", "no loop, none found (TN)", "queries without a loop in the ground truth and none accepted"),
+    ("fplc", "false location candidates (FPLC)", "proposed locations holding no true match, over the run"),
+    ("fplc_per_frame", "FPLC per frame", "false location candidates per frame"),
+    ("distinctiveness", "distinctiveness (1/FPLC)", "higher: fewer wrong locations proposed"),
+    ("continuity_fraction_short", "locations under t_ci images (fraction)", "lower: a less fragmented map"),
+    ("t_ci", "t_ci (images)", "images a location should hold at least"),
+    ("locations_searched_per_frame", "locations searched per frame", "mean over the run"),
+    ("per_frame_ms", "time per frame (ms)", "whole pipeline, mean over the run"),
+    ("runtime_s", "run time (s)", "the whole sequence"),
+    ("frames", "frames", "frames of the sequence"),
+    ("t_inliers", "t_inliers (inliers)", "the run's inlier threshold for a loop on one frame's evidence"),
+    ("run", "run folder", "the run's own files: loops.txt, summary.json, eval.json"),
+]
+
+
+def write_report(rows: Sequence[dict], out: Path, source: str, gt: str | None = None,
+                 margin: int | None = None) -> list[Path]:
     """results.csv, the sweep plots, the PR curves of each label's best run, and index.html."""
-    from .plots import plot_pr_curves, plot_sweep, write_html
+    from .plots import SWEEP_PLOTS, Link, plot_pr_curves, plot_sweep, write_page
 
     out = Path(out)
     write_results(rows, out)
-    images = plot_sweep(rows, out, title)
+    images = plot_sweep(rows, out)
+    captions = [text for _, _, text in SWEEP_PLOTS.values()]
     best: dict[str, dict] = {}
     for r in rows:
         score = r.get("recall_at_100_precision") or 0.0
@@ -172,7 +204,50 @@ def write_report(rows: Sequence[dict], out: Path, title: str) -> list[Path]:
     curves = {}
     for label, r in best.items():
         ev = json.loads((Path(r["run_dir"]) / "eval.json").read_text())
-        curves[f"{label} t_nn={r['t_nn']:.3g}"] = ev.get("pr_curve", [])
-    images.append(plot_pr_curves(curves, out / "pr_curves.png", title))
-    write_html(out, title, images, rows, [c for c in COLUMNS if c not in ("run_dir", "params")])
+        curves[f"{label}, t_nn={r['t_nn']:.3g}"] = ev.get("pr_curve", [])
+    images.append(plot_pr_curves(curves, out / "pr_curves.png",
+                                 "Precision-recall over t_inliers: each descriptor's best run"))
+    captions.append("Precision against recall as the verification threshold t_inliers varies, for each "
+                    "descriptor's best run only (the highest recall at 100% precision; its t_nn in the legend). "
+                    "Every run's curve is in the pr_curve of its folder's eval.json.")
+    labels = list(dict.fromkeys(str(r["label"]) for r in rows))
+    meta = [f"source <code>{html.escape(source)}</code>"]
+    if gt:
+        meta.append(f"ground truth <code>{html.escape(gt)}</code>")
+    meta.append(f"{len(rows)} runs" + (f"; a detected loop counts as true within {margin} frames of a true match"
+                                       if margin is not None else ""))
+    intro = [
+        "Each point of these plots is one run of the loop-closure detector over the whole sequence, with one "
+        "global descriptor and one value of t_nn, the descriptor distance at which a new location opens (the "
+        "number beside each point). A larger t_nn makes fewer, longer locations, so each frame searches more "
+        "images. Compared at the same number of locations, the better descriptor has the higher recall at 100% "
+        "precision, the fewer false location candidates (FPLC) and the fewer very short locations.",
+    ]
+    # a run folder is OUT/<grid point id>, wherever the sweep ran (locally or on a cluster)
+    table = [{**r, "run": Link(Path(str(r["run_dir"])).name, f"{Path(str(r['run_dir'])).name}/summary.json")}
+             for r in rows]
+    write_page(out, f"Descriptor sweep: {', '.join(labels)} on {_short_source(source)}", meta, intro,
+               figures=list(zip(images, captions)), table=table, columns=TABLE_COLUMNS, table_title="Every run",
+               table_note="One row per run; hover over a heading for what it counts. The same numbers are in "
+                          "results.csv.")
     return images
+
+
+_GENERIC_FOLDERS = {"samples", "images", "sequences", "image_0", "image_2", "left", "right", "data"}
+
+
+def _short_source(source: str) -> str:
+    """A readable name for a source spec: the layout and the last two parts of its path."""
+    from ..datasets.options import parse_spec
+
+    head, options = parse_spec(source)
+    kind, sep, path = head.partition(":")
+    if not sep or len(kind) <= 1 or Path(head).exists():
+        kind, path = "", head
+    parts = [p for p in Path(path).parts if p not in ("..", ".")]
+    keep = 1  # the folder's name, with its parents while it is a layout's generic one ("samples", "00")
+    while keep < len(parts) and (parts[-keep] in _GENERIC_FOLDERS or parts[-keep].isdigit()):
+        keep += 1
+    name = "/".join(parts[-keep:]) or path
+    extra = ", ".join(f"{k}={v}" for k, v in options.items())
+    return f"{kind + ' ' if kind else ''}{name}{f' ({extra})' if extra else ''}"
