@@ -136,7 +136,7 @@ def _unknown_key(loc: tuple[str, ...]) -> str:
     if name in PluginChoice.model_fields:
         return f"the plugins are chosen in the {', '.join(plugin_sections)} sections ({plugin_sections[0]}.{name})"
     close = difflib.get_close_matches(name, detector_keys, n=1)
-    return f"unknown detector key" + (f"; did you mean {section}.{close[0]}?" if close else "")
+    return "unknown detector key" + (f"; did you mean {section}.{close[0]}?" if close else "")
 
 
 def _merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
