@@ -66,7 +66,7 @@ def plot_sweep(rows: Sequence[dict], out: Path) -> list[Path]:
     paths = []
     for stem, (column, label, _) in SWEEP_PLOTS.items():
         plt, fig, ax = _figure()
-        for name, items in sorted(groups.items()):
+        for k, (name, items) in enumerate(sorted(groups.items())):
             pts = sorted((float(r["locations"]), float(r[column]), r.get("t_nn")) for r in items
                          if r.get(column) not in (None, "") and r.get("locations") not in (None, ""))
             if pts:
@@ -77,8 +77,8 @@ def plot_sweep(rows: Sequence[dict], out: Path) -> list[Path]:
                     if ti not in (None, ""):
                         labels[(xi, yi)].append(f"{float(ti):.3g}")
                 for (xi, yi), texts in labels.items():
-                    ax.annotate(", ".join(texts), (xi, yi), textcoords="offset points", xytext=(4, 4),
-                                fontsize=7, color=line.get_color())
+                    ax.annotate(", ".join(texts), (xi, yi), textcoords="offset points", xytext=(4, 4 - 9 * k),
+                                fontsize=7, color=line.get_color())  # one descriptor's labels below another's
         ax.set_xlabel("number of locations")
         ax.set_ylabel(label)
         ax.set_title(f"{label[0].upper()}{label[1:]} against locations", fontsize=10)
