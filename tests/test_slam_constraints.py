@@ -123,6 +123,12 @@ def test_camera_motion_needs_correspondences():
     assert camera_motion(np.zeros((5, 2)), np.zeros((5, 2)), KITTI_K) is None
 
 
+def test_camera_motion_of_a_pair_without_motion_is_undetermined_not_an_error():
+    """Identical points (the camera stopped where it was) make OpenCV's five-point solver raise: no motion."""
+    points = np.random.default_rng(0).random((30, 2)) * [1226, 370]
+    assert camera_motion(points, points.copy(), KITTI_K) is None
+
+
 def test_orthonormalize_repairs_rounded_rotations():
     R = Rotation.from_euler("z", 30, degrees=True).as_matrix()
     T = make_pose(np.round(R, 5), [1, 2, 3])

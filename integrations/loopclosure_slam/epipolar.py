@@ -40,13 +40,16 @@ def camera_motion(query_points: np.ndarray, match_points: np.ndarray, K: np.ndar
     if len(q) < MIN_POINTS or len(q) != len(m):
         return None
     cv2.setRNGSeed(seed)
-    E, mask = cv2.findEssentialMat(q, m, K, method=cv2.RANSAC, prob=0.999, threshold=threshold_px)
-    if E is None or E.shape != (3, 3):  # several solutions come stacked as 3k x 3: ambiguous
-        E = None if E is None else E[:3]
-    if E is None:
+    try:
+        E, mask = cv2.findEssentialMat(q, m, K, method=cv2.RANSAC, prob=0.999, threshold=threshold_px)
+        if E is None or E.shape != (3, 3):  # several solutions come stacked as 3k x 3: ambiguous
+            E = None if E is None else E[:3]
+        if E is None:
+            return None
+        # recoverPose(E, points1, points2) returns R, t with x2 = R x1 + t: query frame -> match frame
+        count, R, t, mask = cv2.recoverPose(E, q, m, K, mask=mask)
+    except cv2.error:  # degenerate correspondences, e.g. a pair without motion: the five-point solver fails
         return None
-    # recoverPose(E, points1, points2) returns R, t with x2 = R x1 + t: query frame -> match frame
-    count, R, t, mask = cv2.recoverPose(E, q, m, K, mask=mask)
     if count < MIN_POINTS:
         return None
     # t is the match->query origin offset in match coordinates with a sign fixed by cheirality:
