@@ -23,10 +23,14 @@ HELP_SETTINGS = {"rich_markup_mode": None, "context_settings": {"max_content_wid
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, **HELP_SETTINGS,
                   help="Hierarchical visual loop closure (HTMap) with pluggable global descriptors.")
 
-# the built-in dataset layouts (loopclosure.datasets.BUILTIN); a test keeps this list complete
-SOURCE_HELP = ("a folder of images (natural order) or NAME:PATH[?key=value&...] for a dataset layout, NAME one of "
-               "folder, kitti, citycentre, newcollege, stlucia, nordland, sim, or a plugin's (loopclosure plugins); "
-               "e.g. kitti:sims/s3/sequences/00")
+def _source_help() -> str:
+    from .datasets import BUILTIN  # a name table only: no loader is imported
+
+    return ("a folder of images (natural order) or NAME:PATH[?key=value&...] for a dataset layout, NAME one of "
+            f"{', '.join(BUILTIN)}, or a plugin's (loopclosure plugins); e.g. kitti:sims/s3/sequences/00")
+
+
+SOURCE_HELP = _source_help()
 
 # Core subsystems that add commands; each module has register(app). Plugins use the register_commands hook.
 COMMAND_MODULES = [

@@ -124,13 +124,16 @@ def test_sweep_command_through_a_running_cluster(sweeps, revisit, cluster):
     points, _, on_ray, _, _ = sweeps
     images, gt = revisit
     stamps = {p.id: (on_ray / p.id / "result.json").stat().st_mtime_ns for p in points}
+    # options the plugin takes (so the sweep starts), naming a file that is not there (so each point fails)
+    broken = f"precomputed?path={images.parent / 'missing.npy'}&metric=euclidean"
     cmd = [sys.executable, "-m", "loopclosure", "sweep", str(images), "--gt", str(gt), "-d", "phog",
-           "-d", "phog?no_such_option=1", "-p", "t_nn=" + ",".join(map(str, T_NN)), "--margin", "0", "--set", "t_inliers=20",
+           "-d", broken, "-p", "t_nn=" + ",".join(map(str, T_NN)), "--margin", "0", "--set", "t_inliers=20",
            "--set", "recent_window=4", "--out", str(on_ray), "--ray", cluster]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120,
                           env={**os.environ, "RAY_USAGE_STATS_ENABLED": "0"})
     assert proc.returncode == 1, proc.stderr
-    assert proc.stderr.count("failed: phog?no_such_option=1") == 2 and "2 of 4 grid points failed" in proc.stderr
+    said = "".join(proc.stderr.split())  # the console wraps long lines
+    assert said.count(f"failed:{broken}") == 2 and "2of4gridpointsfailed" in said
     assert {p.id: (on_ray / p.id / "result.json").stat().st_mtime_ns for p in points} == stamps
     rows = _deterministic(on_ray / "results.csv")
     assert [r["descriptor"] for r in rows] == ["phog", "phog"] and (on_ray / "index.html").is_file()

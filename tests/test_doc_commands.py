@@ -6,6 +6,8 @@ its opening fence marks it (the convention is described in docs/testing.md):
     <!-- doc-test: synopsis: why -->   placeholders (IMAGES, SOURCE, RUN_DIR, GT, ...) or the reader's own
                                        objects: not runnable as written
     <!-- doc-test: long: why -->       runnable, but over a minute here (benchmarks, large sweeps, training)
+    <!-- doc-test: live: why -->       a live system (ROS master, nodes in the background) or software that
+                                       is not installable here; the why names the test that runs it
 
 A block that is run runs from a copy of the repository's layout in a temporary folder: every entry of the
 repository linked (``runs/`` and ``sims/`` left out, so what the commands write lands in the temporary
@@ -34,7 +36,7 @@ from conftest import SHARED_DATA
 REPO = Path(__file__).resolve().parents[1]
 PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
 COMMAND_LANGUAGES = {"bash", "sh", "shell", "python"}
-MARKER = re.compile(r"^<!--\s*doc-test:\s*(?P<kind>synopsis|long)\s*(?::\s*(?P<why>.*?))?\s*-->$")
+MARKER = re.compile(r"^<!--\s*doc-test:\s*(?P<kind>synopsis|long|live)\s*(?::\s*(?P<why>.*?))?\s*-->$")
 FENCE = re.compile(r"^```\s*(?P<lang>[\w+-]*)\s*$")
 OUTPUTS_LEFT_OUT = {"runs", "sims", "out", ".git", ".pytest_cache"}  # written by the commands: fresh per run
 TIMEOUT_S = 300  # per block; a block that needs longer is marked long
@@ -137,6 +139,8 @@ def written(argv: list[str]) -> list[str]:
         return [f"{positional(argv)}/analysis.json", f"{positional(argv)}/analysis/index.html"]
     if command == "sweep":
         return [f"{out}/results.csv", f"{out}/index.html"]
+    if command == "sim" and out is None:  # sim --bag NAME writes the drive as a bag instead
+        return [option(argv, "--bag")]
     if command == "sim":
         return [f"{out}/world.json", f"{out}/sequences/00/poses.txt", f"{out}/groundtruth/loops.txt"]
     if command == "demo":
@@ -169,17 +173,24 @@ def environment() -> dict[str, str]:
     return {**os.environ, "PATH": os.pathsep.join([bin_dir, os.environ.get("PATH", "")]), "MPLBACKEND": "Agg"}
 
 
-def run_block(argv: list[str], cwd: Path, block: Block) -> subprocess.CompletedProcess:
-    """Run a block in a session of its own, so that a block past the time limit is stopped whole."""
-    proc = subprocess.Popen(argv, cwd=cwd, env=environment(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True)
-    try:
-        stdout, stderr = proc.communicate(timeout=TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
-        pytest.fail(f"{block.name} ran over {TIMEOUT_S} s: mark it long (docs/testing.md)")
-    return subprocess.CompletedProcess(argv, proc.returncode, stdout, stderr)
+def run_block(argv: list[str], cwd: Path, block: Block, logs: Path) -> subprocess.CompletedProcess:
+    """Run a block in a session of its own, so that a block past the time limit is stopped whole. Its
+    output goes to files, not pipes: a process it leaves in the background cannot hold the test open."""
+    out_path, err_path = logs / "stdout.txt", logs / "stderr.txt"
+    with out_path.open("w") as out, err_path.open("w") as err:
+        proc = subprocess.Popen(argv, cwd=cwd, env=environment(), stdout=out, stderr=err, text=True,
+                                start_new_session=True)
+        try:
+            proc.wait(timeout=TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{block.name} ran over {TIMEOUT_S} s: mark it long (docs/testing.md)")
+        finally:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)  # whatever the block left running
+            except ProcessLookupError:
+                pass
+            proc.wait()
+    return subprocess.CompletedProcess(argv, proc.returncode, out_path.read_text(), err_path.read_text())
 
 
 def skip_unless_runnable(block: Block) -> None:
@@ -200,7 +211,7 @@ def test_doc_block_runs_as_written(block: Block, layout: Path, tmp_path: Path):
         script = tmp_path / "block.sh"
         script.write_text("set -euo pipefail\n" + block.text)
         argv = ["bash", str(script)]
-    proc = run_block(argv, layout, block)
+    proc = run_block(argv, layout, block, tmp_path)
     assert proc.returncode == 0, f"{block.name} exited {proc.returncode}:\n{block.text}\n{proc.stderr[-3000:]}"
     assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
     if block.lang == "python":

@@ -36,6 +36,7 @@ DESCRIPTIONS: dict[str, str] = {
     "stlucia": "St Lucia: an image folder with its GPS or pose file",
     "nordland": "Nordland: summer then winter as one sequence (winter revisits summer); step, scale, seasons",
     "sim": "a drive written by loopclosure sim (or sim:memory?frames=N&seed=S), with its ground-truth loops",
+    "bag": "a ROS 1 .bag or ROS 2 bag (.db3, .mcap): bag:PATH?image=TOPIC[&info=TOPIC&every=K&start=S&duration=D&gt=TOPIC]",
 }
 
 
