@@ -6,8 +6,8 @@ import pytest
 
 from loopclosure import plugins
 from loopclosure.errors import PluginError
-from loopclosure_plugins.binary_postings import Postings
-from loopclosure_plugins.ivf_index import shared_quantizer
+from loopclosure_plugins.indexes.postings import Postings
+from loopclosure_plugins.indexes.binary_ivf import shared_quantizer
 
 NLIST = shared_quantizer("orb1024").nlist
 

@@ -80,7 +80,7 @@ def test_resume_refuses_a_different_configuration(tiny_weights: Path):
 
 
 def test_tiny_weights_shapes_and_determinism(tiny_weights: Path):
-    from loopclosure_plugins.learned.dipvae import DipVaeDescriptor
+    from loopclosure_plugins.descriptors.learned.dipvae import DipVaeDescriptor
 
     d = DipVaeDescriptor(size=32, weights=str(tiny_weights))
     frames = [Frame(i, colour(i)) for i in range(5)] + [Frame(5, textured_image(9, (31, 57)))]
@@ -120,7 +120,7 @@ def test_default_weights_on_real_images(rtabmap_samples: Path):
 @pytest.mark.parametrize("image", [np.zeros((0, 10), np.uint8), np.zeros((20, 20), np.float32),
                                    np.zeros((20, 20, 4), np.uint8)])
 def test_bad_images_are_input_errors(image: np.ndarray, tiny_weights: Path):
-    from loopclosure_plugins.learned.dipvae import DipVaeDescriptor
+    from loopclosure_plugins.descriptors.learned.dipvae import DipVaeDescriptor
 
     d = DipVaeDescriptor(size=32, weights=str(tiny_weights))
     with pytest.raises(InputError, match="frame bad.png"):
@@ -139,7 +139,7 @@ def test_bad_weights(tmp_path: Path, tiny_weights: Path):
 
 
 def test_equalized_input_makes_the_descriptor_exposure_invariant(tiny_weights: Path, tmp_path: Path):
-    from loopclosure_plugins.learned.dipvae import DipVaeDescriptor
+    from loopclosure_plugins.descriptors.learned.dipvae import DipVaeDescriptor
 
     base = colour(3, (120, 160))
     darker = (base * [0.6, 0.7, 0.5] + 30).astype(np.uint8)  # the same view under other light
@@ -160,7 +160,7 @@ def test_equalized_input_makes_the_descriptor_exposure_invariant(tiny_weights: P
 
 
 def test_calibration_measures_images_the_step_apart():
-    from loopclosure_plugins.learned.calibration import consecutive_t_nn
+    from loopclosure_plugins.descriptors.learned.calibration import consecutive_t_nn
 
     line = np.arange(12, dtype=np.float64)[:, None] * [3.0, 4.0]  # 5 apart per image
     assert consecutive_t_nn([line]) == 5.0
@@ -182,8 +182,8 @@ def test_recipe_regenerates_synthetic_training_images(tmp_path: Path):
     import shlex
 
     from loopclosure.io import list_images, read_image
-    from loopclosure_plugins.learned.calibration import consecutive_t_nn
-    from loopclosure_plugins.learned.dipvae import DipVaeDescriptor
+    from loopclosure_plugins.descriptors.learned.calibration import consecutive_t_nn
+    from loopclosure_plugins.descriptors.learned.dipvae import DipVaeDescriptor
 
     assert cli("sim", "--frames", "6", "--size", "64x48", "--seed", "1001", "--no-lidar", "--out",
                str(tmp_path / "drive")) == 0

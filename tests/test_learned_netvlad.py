@@ -20,7 +20,7 @@ def colour(seed: int, size=(60, 80)) -> np.ndarray:
 
 
 def test_backbone_loads_the_packaged_imagenet_weights():
-    from loopclosure_plugins.learned.efficientnet_lite import pretrained, pretrained_state
+    from loopclosure_plugins.descriptors.learned.efficientnet_lite import pretrained, pretrained_state
 
     model = pretrained("block10")
     state = pretrained_state()
@@ -31,7 +31,7 @@ def test_backbone_loads_the_packaged_imagenet_weights():
 
 
 def test_netvlad_layer_is_intra_normalised_and_unit_length():
-    from loopclosure_plugins.learned.pooling import NetVlad
+    from loopclosure_plugins.descriptors.learned.pooling import NetVlad
 
     rng = np.random.default_rng(0)
     centres = rng.normal(size=(4, 8)).astype(np.float32)
@@ -45,7 +45,7 @@ def test_netvlad_layer_is_intra_normalised_and_unit_length():
 
 
 def test_gem_between_mean_and_max():
-    from loopclosure_plugins.learned.pooling import gem
+    from loopclosure_plugins.descriptors.learned.pooling import gem
 
     x = torch.rand(1, 3, 4, 4)
     g = gem(x, p=3.0, eps=1e-9)
@@ -59,7 +59,7 @@ def tiny_fit(tmp_path_factory) -> Path:
     """NetVLAD centres and PCA fitted by the real fitting code on 6 small images."""
     import cv2
 
-    from loopclosure_plugins.learned.netvlad_fit import FitConfig, fit
+    from loopclosure_plugins.descriptors.learned.netvlad_fit import FitConfig, fit
 
     root = tmp_path_factory.mktemp("netvlad")
     (root / "images").mkdir()
@@ -131,8 +131,8 @@ def test_fit_calibrates_at_the_step_and_names_its_sources(tmp_path: Path, tiny_f
 
     import cv2
 
-    from loopclosure_plugins.learned.calibration import consecutive_t_nn
-    from loopclosure_plugins.learned.netvlad_fit import FitConfig, fit
+    from loopclosure_plugins.descriptors.learned.calibration import consecutive_t_nn
+    from loopclosure_plugins.descriptors.learned.netvlad_fit import FitConfig, fit
 
     images = json.loads(tiny_fit.with_suffix(".json").read_text())["config"]["images"][0]
     report = fit(FitConfig(images=[images], clusters=4, pca_dim=64, width=64, height=64, features_per_image=8,

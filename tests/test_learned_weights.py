@@ -12,7 +12,7 @@ torch = pytest.importorskip("torch")
 
 from loopclosure import plugins  # noqa: E402
 from loopclosure.sim.demo import DEMO_SEED  # noqa: E402
-from loopclosure_plugins.learned.weights import WEIGHTS_DIR  # noqa: E402
+from loopclosure_plugins.descriptors.learned.weights import WEIGHTS_DIR  # noqa: E402
 
 SHIPPED = ["dipvae_r64.pt", "dipvae_r128.pt", "netvlad_lite0.npz"]
 

@@ -10,7 +10,7 @@ import yaml
 
 from conftest import textured_image
 
-SHIPPED_NETVLAD = Path(__file__).resolve().parents[1] / "plugins" / "loopclosure_plugins" / "weights" / "netvlad_lite0.npz"
+SHIPPED_NETVLAD = Path(__file__).resolve().parents[1] / "plugins" / "loopclosure_plugins" / "descriptors" / "weights" / "netvlad_lite0.npz"
 
 
 @pytest.fixture(scope="module")

@@ -52,6 +52,15 @@ def test_first_party_plugins_come_through_entry_points():
         assert found[key].module.startswith("loopclosure_plugins.")
 
 
+def test_first_party_plugins_live_in_their_kinds_folder():
+    folder = {"descriptor": "descriptors", "segmenter": "descriptors", "features": "features",
+              "index": "indexes", "matcher": "matchers"}
+    first_party = [s for s in plugins.list_plugins() if s.module.startswith("loopclosure_plugins")]
+    assert {s.kind for s in first_party} == set(folder)
+    for spec in first_party:
+        assert spec.module == f"loopclosure_plugins.{folder[spec.kind]}", (spec.kind, spec.name, spec.module)
+
+
 def test_inline_plugin_registers_and_unregisters(inline_plugin):
     d = plugins.create("descriptor", "constant", value=2.0)
     assert np.all(d.describe(Frame(0, np.zeros((4, 4), np.uint8))) == 2.0)

@@ -1,6 +1,6 @@
-"""Incremental inverted index and matchers for float local descriptors (unit vectors compared by inner product).
+"""Incremental inverted index for float local descriptors (unit vectors compared by inner product).
 
-The index follows ``obindex`` (see ``binary_index``): a new image's descriptor that is at least
+The index follows ``obindex`` (see ``indexes.binary``): a new image's descriptor that is at least
 ``merge_similarity`` similar to an existing word joins that word, each word lists the images that
 hold it, and a query descriptor whose nearest word passes the ratio test (on the Euclidean
 distances of the unit vectors, sqrt(2 - 2 cos)) votes with the word's inverse document frequency.
@@ -10,11 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from loopclosure import hookimpl
-from loopclosure.types import Features
-
-from .binary_index import scores_by_image, set_faiss_threads
-from .binary_postings import Postings
+from ..faiss_threads import set_faiss_threads
+from .postings import Postings, scores_by_image
 
 
 def unit_distance(similarity: np.ndarray) -> np.ndarray:
@@ -92,7 +89,7 @@ class FloatIVFIndex:
     def __init__(self, merge_similarity: float = 0.9, min_similarity: float = 0.5, nprobe: int = 8,
                  centroids: str = "xfeat1024", threads: int | None = 1) -> None:
         from .float_centroids import load_float_centroids
-        from .ivf_index import shared_quantizer
+        from .binary_ivf import shared_quantizer
 
         if not -1 <= min_similarity <= merge_similarity <= 1:
             raise ValueError("need -1 <= min_similarity <= merge_similarity <= 1")
@@ -123,7 +120,7 @@ class FloatIVFIndex:
             raise PluginError(
                 f"index plugin 'float-index': descriptors of {descriptors.shape[-1]} dimensions, but centroids "
                 f"{self.centroids!r} have {self.quantizer.code_size}; pass index.options.centroids trained for "
-                "these features (python -m loopclosure_plugins.float_centroids)")
+                "these features (python -m loopclosure_plugins.indexes.float_centroids)")
         return descriptors
 
     def _nearest(self, descriptors: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -166,56 +163,3 @@ class FloatIVFIndex:
         # a probed list may hold one word or none: those rows carry id -1 and no vote
         distance = np.where(nearest >= 0, unit_distance(similarity), np.inf)
         return scores_by_image(self._postings, self._images, distance, nearest, self.max_distance, ratio)
-
-
-class MutualNearestNeighbours:
-    """Pairs of descriptors that are each other's most similar (faiss, exact inner product).
-
-    No ratio test by default: on learned descriptors it removes true matches faster than wrong
-    ones (XFeat on RTAB-Map at 160x120: true pairs' median inliers 191 with mutual matches alone,
-    70 with a 0.8 ratio test, for the same separation from wrong pairs). ``ratio_test`` applies the
-    detector's ratio to the Euclidean distances of the two nearest.
-    """
-
-    name = "mutual-nn"
-    descriptor_kinds = ("float",)
-
-    def __init__(self, min_similarity: float = 0.0, ratio_test: bool = False, threads: int | None = 1) -> None:
-        set_faiss_threads(threads)
-        self.min_similarity = min_similarity
-        self.ratio_test = ratio_test
-
-    def match(self, query: Features, train: Features, ratio: float) -> np.ndarray:
-        import faiss
-
-        q = np.ascontiguousarray(query.descriptors, dtype=np.float32)
-        t = np.ascontiguousarray(train.descriptors, dtype=np.float32)
-        if len(q) == 0 or len(t) < 2:
-            return np.zeros((0, 2), dtype=np.int64)
-        forward = faiss.IndexFlatIP(t.shape[1])
-        forward.add(t)
-        similarity, nearest = forward.search(q, 2)
-        backward = faiss.IndexFlatIP(q.shape[1])
-        backward.add(q)
-        _, owner = backward.search(t, 1)
-        rows = np.arange(len(q))
-        good = (owner[nearest[:, 0], 0] == rows) & (similarity[:, 0] >= self.min_similarity)
-        if self.ratio_test:
-            d = unit_distance(similarity)
-            good &= d[:, 0] < ratio * d[:, 1]
-        keep = np.flatnonzero(good)
-        return np.stack([keep, nearest[keep, 0]], axis=1).astype(np.int64)
-
-
-@hookimpl
-def register_indexes(register):
-    register("float-index", FloatIVFIndex,
-             "inverted index of merged float words in faiss IVF lists over shared centroids (inner product), "
-             "TF-IDF votes")
-    register("float-index-flat", FloatWordIndex,
-             "inverted index of merged float words, exact faiss inner product (linear in the location's size)")
-
-
-@hookimpl
-def register_matchers(register):
-    register("mutual-nn", MutualNearestNeighbours, "mutual nearest neighbours of float descriptors (faiss)")

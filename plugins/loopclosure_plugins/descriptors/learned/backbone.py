@@ -8,7 +8,7 @@ from typing import Sequence
 from loopclosure.errors import InputError
 from loopclosure.types import Frame
 
-from .runtime import IMAGENET_MEAN, IMAGENET_STD, batch_tensor, torch_device
+from ...torch_runtime import IMAGENET_MEAN, IMAGENET_STD, batch_tensor, torch_device
 from .weights import load_torch
 
 

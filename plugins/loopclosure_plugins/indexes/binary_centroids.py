@@ -4,7 +4,7 @@ The shipped set (``binary_centroids_orb1024.npz``) holds 1,024 centroids of 256-
 descriptors, trained with faiss's binary k-means (fixed seed) on frames of the synthetic world
 (seed 1001, a world no benchmark or test uses), so it is redistributable and reproducible:
 
-    python -m loopclosure_plugins.binary_centroids --out plugins/loopclosure_plugins/binary_centroids_orb1024.npz
+    python -m loopclosure_plugins.indexes.binary_centroids --out plugins/loopclosure_plugins/indexes/binary_centroids_orb1024.npz
 
 Any partition of the descriptor space is a valid coarse quantizer: other 256-bit descriptors
 (BRIEF, BEBLID, LATCH) work with these centroids, only with less even lists; search with

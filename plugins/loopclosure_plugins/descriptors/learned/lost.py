@@ -11,7 +11,7 @@ from loopclosure.types import Frame
 
 from .backbone import Backbone
 from .netvlad import VLAD_BLOCK
-from .segmenters import check_labels
+from ..segmenters import check_labels
 
 # the median distance between consecutive frames (every 5th frame, 0.5 s apart) of two drives of
 # the synthetic world (seeds 0 and 1, 300 frames, 320 x 240, 9 classes, frame-labels): 0.406 and 0.380

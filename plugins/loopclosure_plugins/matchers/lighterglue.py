@@ -7,8 +7,8 @@ import numpy as np
 from loopclosure.errors import PluginError
 from loopclosure.types import Features
 
-from .runtime import torch_device
-from .xfeat import INSTALL
+from ..torch_runtime import torch_device
+from ..features.xfeat import INSTALL
 
 
 class LighterGlueMatcher:

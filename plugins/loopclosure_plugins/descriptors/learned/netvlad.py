@@ -11,7 +11,7 @@ from loopclosure.errors import InputError
 from loopclosure.types import Frame
 
 from .backbone import Backbone
-from .runtime import IMAGENET_MEAN, IMAGENET_STD, batch_tensor, torch_device
+from ...torch_runtime import IMAGENET_MEAN, IMAGENET_STD, batch_tensor, torch_device
 
 WEIGHTS_FORMAT = "loopclosure-netvlad-1"
 DEFAULT_FILE = "netvlad_lite0.npz"

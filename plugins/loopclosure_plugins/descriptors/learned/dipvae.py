@@ -10,7 +10,7 @@ import numpy as np
 from loopclosure.errors import InputError
 from loopclosure.types import Frame
 
-from .runtime import batch_tensor, torch_device
+from ...torch_runtime import batch_tensor, torch_device
 from .weights import load_torch, resolve
 
 WEIGHTS_FORMAT = "loopclosure-dipvae-1"

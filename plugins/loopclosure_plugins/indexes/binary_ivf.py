@@ -30,12 +30,11 @@ import threading
 
 import numpy as np
 
-from loopclosure import hookimpl
 from loopclosure.errors import PluginError
 
 from .binary_centroids import load_centroids
-from .binary_index import scores_by_image, set_faiss_threads
-from .binary_postings import Postings
+from ..faiss_threads import set_faiss_threads
+from .postings import Postings, scores_by_image
 
 
 class SharedQuantizer:
@@ -127,7 +126,7 @@ class IVFBinaryIndex:
             raise PluginError(
                 f"index plugin 'obindex-ivf': descriptors of {descriptors.shape[-1]} bytes, but centroids "
                 f"{self.centroids!r} are {self.quantizer.code_size} bytes; pass index.options.centroids "
-                "trained for these features (python -m loopclosure_plugins.binary_centroids)")
+                "trained for these features (python -m loopclosure_plugins.indexes.binary_centroids)")
         return descriptors
 
     def _nearest(self, descriptors: np.ndarray, centroid_dist: np.ndarray, lists: np.ndarray
@@ -176,9 +175,3 @@ class IVFBinaryIndex:
         descriptors = self._checked(descriptors)
         dist, nearest = self._nearest(descriptors, *self.quantizer.assign(descriptors, self.nprobe))
         return scores_by_image(self._postings, self._images, dist, nearest, self.max_distance, ratio)
-
-
-@hookimpl
-def register_indexes(register):
-    register("obindex-ivf", IVFBinaryIndex,
-             "obindex with words in faiss IVF lists over shared fixed centroids: sub-linear search (nprobe of 1024 lists)")

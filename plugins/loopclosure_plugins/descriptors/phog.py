@@ -6,7 +6,6 @@ from typing import Sequence
 
 import numpy as np
 
-from loopclosure import hookimpl
 from loopclosure.types import Frame
 
 BINS = 60  # over 360 degrees
@@ -61,8 +60,3 @@ class PHOG:
 
     def describe_batch(self, frames: Sequence[Frame]) -> np.ndarray:
         return np.stack([self.describe(f) for f in frames]) if frames else np.zeros((0, self.dim), np.float32)
-
-
-@hookimpl
-def register_descriptors(register):
-    register("phog", PHOG, "Pyramid Histogram of Oriented Gradients (HTMap), 1260-d, chi-squared distance")

@@ -17,7 +17,7 @@ from loopclosure.types import Frame
 from .calibration import check_calibration, consecutive_t_nn
 from .dipvae import WEIGHTS_FORMAT
 from .provenance import training_sources
-from .runtime import equalized, rgb_resized, torch_device
+from ...torch_runtime import equalized, rgb_resized, torch_device
 
 StepCallback = Callable[[int, int, int, dict], None]  # (epoch, step, steps per epoch, metrics)
 

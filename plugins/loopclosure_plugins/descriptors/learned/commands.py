@@ -39,7 +39,7 @@ def train_dipvae(
     """
     from loopclosure.cli import check_images, console, progress_bar
     from loopclosure.errors import ConfigError
-    from loopclosure_plugins.learned.dipvae_train import TrainConfig, load_training_set, train
+    from loopclosure_plugins.descriptors.learned.dipvae_train import TrainConfig, load_training_set, train
 
     if size < 32 or size & (size - 1):
         raise ConfigError(f"--size must be a power of two >= 32, got {size}")
@@ -82,7 +82,7 @@ def train_netvlad(
     k-means cluster centres, PCA-whitening and the default thresholds, on EfficientNet-Lite0 features.
     """
     from loopclosure.cli import check_images, console, progress_bar
-    from loopclosure_plugins.learned.netvlad_fit import FitConfig, fit
+    from loopclosure_plugins.descriptors.learned.netvlad_fit import FitConfig, fit
 
     check_images(*images)
     config = FitConfig(images=[str(p) for p in images], clusters=clusters, pca_dim=pca_dim,

@@ -4,7 +4,7 @@ The shipped set (``float_centroids_xfeat1024.npz``) holds 1,024 unit centroids o
 descriptors, trained with faiss's spherical k-means (fixed seed) on frames of the synthetic world
 (seed 1001, a world no benchmark or test uses), so it is redistributable and reproducible:
 
-    python -m loopclosure_plugins.float_centroids --out plugins/loopclosure_plugins/float_centroids_xfeat1024.npz
+    python -m loopclosure_plugins.indexes.float_centroids --out plugins/loopclosure_plugins/indexes/float_centroids_xfeat1024.npz
 
 Any partition of the space is a valid coarse quantizer (search with ``nprobe == nlist`` is exact);
 other 64-d unit descriptors work with these centroids, only with less even lists.

@@ -1,4 +1,4 @@
-"""Word -> image postings with TF-IDF voting, shared by the binary index plugins.
+"""Word -> image postings with TF-IDF voting and the ratio test on nearest words, shared by the index plugins.
 
 Postings are singly linked lists in flat arrays (one ``next`` pointer per (word, image) pair,
 one ``head`` per word), so adding an image is O(its words) and scoring touches only the
@@ -93,3 +93,27 @@ class Postings:
     @property
     def nbytes(self) -> int:
         return self.df.nbytes + self.head.nbytes + self.pair_image.nbytes + self.pair_next.nbytes
+
+
+def ratio_test(dist: np.ndarray, nearest: np.ndarray, max_distance: int, ratio: float) -> np.ndarray:
+    """Rows whose nearest word is within ``max_distance`` and ``ratio`` times closer than the second.
+
+    With a single neighbour (a one-word location, or an approximate search that found one) the
+    ratio test cannot apply and the distance bound alone decides.
+    """
+    good = (nearest[:, 0] >= 0) & (dist[:, 0] <= max_distance)
+    if dist.shape[1] >= 2:
+        second = nearest[:, 1] >= 0
+        good &= ~second | (dist[:, 0] < ratio * dist[:, 1])
+    return good
+
+
+def scores_by_image(postings: Postings, images: list[int], dist: np.ndarray, nearest: np.ndarray,
+                    max_distance: int, ratio: float) -> dict[int, float]:
+    """The TF-IDF score of every image that got a vote, keyed by the caller's image id."""
+    good = ratio_test(dist, nearest, max_distance, ratio)
+    if not good.any():
+        return {}
+    scores = postings.score(nearest[good, 0])
+    hit = np.flatnonzero(scores > 0)
+    return dict(zip(np.asarray(images)[hit].tolist(), scores[hit].tolist()))

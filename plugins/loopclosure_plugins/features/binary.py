@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from loopclosure import hookimpl
 from loopclosure.types import Features
 
 
@@ -146,12 +145,3 @@ class FastBinary(_BinaryFeatures):
             return _features([], None)
         keypoints, descriptors = self._extractor.compute(image, keypoints)
         return _features(keypoints, descriptors, scale)
-
-
-@hookimpl
-def register_features(register):
-    register("orb", ORB, "OpenCV ORB, 256-bit, 1000 keypoints by default (HTMap's count), adapted to small "
-             "or weakly textured images")
-    for kind in ("brief", "latch", "beblid", "teblid"):
-        register(f"fast-{kind}", lambda _k=kind, **options: FastBinary(_k, **options),
-                 f"FAST keypoints with OpenCV-contrib {kind.upper()} 256-bit descriptors")
