@@ -1,6 +1,6 @@
 """Recall on every real sequence in ../shared/data, with the default configuration and each shipped descriptor.
 
-    python benchmarks/real_recall.py --out benchmarks/results/real_recall.json --table docs/real_recall.md
+    python benchmarks/real_recall.py --features orb xfeat --out benchmarks/results/real_recall.json --table docs/real_recall.md
 
 Sets (each skipped, with the reason, when its folder is absent):
 
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import tempfile
@@ -125,6 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--features", nargs="+", default=["orb"],
                     help="local features; each extra one runs with phog only (e.g. --features orb xfeat)")
     args = ap.parse_args(argv)
+    # one thread for torch as for faiss: the figures are per-core costs, and more threads than free
+    # cores make torch's OpenMP workers spin (ten times slower per frame on a loaded machine)
+    os.environ.setdefault("LOOPCLOSURE_TORCH_THREADS", "1")
 
     from loopclosure.io import atomic_write_text
 
@@ -153,9 +157,11 @@ def main(argv: list[str] | None = None) -> int:
     atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
     text = table(rows, skipped)
     if args.table:
+        features = f"--features {' '.join(args.features)} " if args.features != ["orb"] else ""
         atomic_write_text(args.table, "# Recall on the real sequences\n\nWritten by `python benchmarks/real_recall.py "
-                          f"--table {args.table}`; HTMap's PR.m scoring, margin {MARGIN}; the default configuration with "
-                          "each shipped descriptor. iBoW-LCD's figures were measured on the same machine and are quoted.\n\n"
+                          f"{features}--table {args.table}`; HTMap's PR.m scoring, margin {MARGIN}; the default "
+                          "configuration with each shipped descriptor (ORB features), and with PHOG for each other "
+                          "local feature. iBoW-LCD's figures were measured on the same machine and are quoted.\n\n"
                           + text)
     print(text)
     return 0

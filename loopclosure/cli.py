@@ -123,7 +123,7 @@ def run(
     descriptor: Optional[str] = typer.Option(None, help="global descriptor plugin, options as NAME?k=v&k=v, e.g. "
                                              "netvlad?weights=fit.npz [default: phog]"),
     features: Optional[str] = typer.Option(None, help="local features plugin, options as NAME?k=v [default: orb]"),
-    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML/JSON configuration file, or a shipped preset: large-scale"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="YAML/JSON configuration file, or a shipped preset: htmap (HTMap as published), large-scale"),
     set_: Optional[List[str]] = typer.Option(None, "--set", metavar="KEY=VALUE", help="override a key, e.g. --set t_nn=0.3"),
     flat: bool = typer.Option(False, "--flat", help="search every past image, without locations (a baseline)"),
     fps: Optional[float] = typer.Option(None, min=0.001, help="frame rate of a folder source [default: from a "

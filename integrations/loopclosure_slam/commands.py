@@ -29,7 +29,7 @@ def slam(
     max_range: float = typer.Option(100.0, help="LiDAR points beyond this range are dropped [m]"),
     local_map: int = typer.Option(1, help="loop target = scan plus this many neighbouring keyframes per side"),
     max_frames: Optional[int] = typer.Option(None, help="stop after this many frames"),
-    config: Optional[Path] = typer.Option(None, "--config", "-c", help="detector YAML/JSON configuration, or a shipped preset: large-scale"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="detector YAML/JSON configuration, or a shipped preset: htmap, large-scale"),
     set_: Optional[List[str]] = typer.Option(None, "--set", metavar="KEY=VALUE", help="override a detector key, e.g. --set t_inliers=30"),
 ) -> None:
     """Loop-closing SLAM on a KITTI-layout folder.

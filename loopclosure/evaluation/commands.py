@@ -77,7 +77,7 @@ def sweep_command(
     margin: int = typer.Option(10, "--margin", "-m", help="frames of tolerance around a match (50 for St Lucia)"),
     locations: str = typer.Option("10:250", help="LO:HI locations that t_nn=auto aims to span"),
     oracle: bool = typer.Option(False, help="also run each point with the ground-truth location proposals"),
-    config: Optional[Path] = typer.Option(None, "--config", "-c", help="base configuration (YAML/JSON file, or a shipped preset: large-scale)"),
+    config: Optional[Path] = typer.Option(None, "--config", "-c", help="base configuration (YAML/JSON file, or a shipped preset: htmap, large-scale)"),
     set_: Optional[List[str]] = typer.Option(None, "--set", metavar="KEY=VALUE", help="base configuration override key=value"),
 ) -> None:
     """Run a grid of descriptors x parameters.

@@ -49,8 +49,11 @@ class XFeatFeatures:
 
     name = "xfeat"
     descriptor_kind = "float"
-    # mutual nearest neighbours on the repetitive indoor RTAB-Map set: wrong pairs reach 172 inliers
-    # at 512x384 (1,000 keypoints) and 114 at 160x120 enlarged; true pairs' median is 381 and 191
+    # mutual nearest neighbours and a fundamental matrix on the repetitive indoor RTAB-Map set at
+    # 512x384: true pairs' median is 180 inliers, and a wrong pair (corridors, doors, ceiling lights)
+    # reaches 213, so no count separates single pairs: the thresholds hold because the candidates come
+    # from the hierarchy and the filter and weak ones need consecutive frames to agree; with them the
+    # pipeline makes no false loop there at 512x384 or 160x120, nor on the synthetic drives (docs/features.md)
     default_t_inliers = 180
     default_t_inliers_weak = 120
 
