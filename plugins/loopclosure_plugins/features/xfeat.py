@@ -52,8 +52,9 @@ class XFeatFeatures:
     # mutual nearest neighbours and a fundamental matrix on the repetitive indoor RTAB-Map set at
     # 512x384: true pairs' median is 180 inliers, and a wrong pair (corridors, doors, ceiling lights)
     # reaches 213, so no count separates single pairs: the thresholds hold because the candidates come
-    # from the hierarchy and the filter and weak ones need consecutive frames to agree; with them the
-    # pipeline makes no false loop there at 512x384 or 160x120, nor on the synthetic drives (docs/features.md)
+    # from the hierarchy and the filter and weak ones need consecutive frames to agree. With them the
+    # pipeline makes no false loop there at 512x384 or 160x120, nor on Nordland or the synthetic
+    # drives; 160 and 100 already make one at 512x384, so they keep a margin of 20 (docs/features.md)
     default_t_inliers = 180
     default_t_inliers_weak = 120
 
