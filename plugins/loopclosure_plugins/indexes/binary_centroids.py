@@ -20,26 +20,32 @@ from pathlib import Path
 import numpy as np
 
 SHIPPED = {"orb1024": Path(__file__).with_name("binary_centroids_orb1024.npz")}
-_LOADED: dict[str, np.ndarray] = {}
+_LOADED: dict[tuple[str, str], np.ndarray] = {}
 _LOCK = threading.Lock()
 
 
-def load_centroids(name: str) -> np.ndarray:
-    """The centroids (nlist x bytes, uint8) of a shipped set by name, or of an ``.npz`` file by path."""
+def read_centroids(name: str, shipped: dict[str, Path], dtype, plugin: str, columns: str) -> np.ndarray:
+    """The centroids (nlist x ``columns``) of a shipped set by name, or of an ``.npz`` file by path; read
+    once per process and shared by every location's index."""
     from loopclosure.errors import PluginError
 
-    path = SHIPPED.get(name, Path(name))
+    path = shipped.get(name, Path(name))
     with _LOCK:
-        if name not in _LOADED:
+        if (plugin, name) not in _LOADED:
             try:
                 with np.load(path) as data:
-                    centroids = np.ascontiguousarray(data["centroids"], dtype=np.uint8)
+                    centroids = np.ascontiguousarray(data["centroids"], dtype=dtype)
             except (OSError, KeyError, ValueError) as exc:
-                raise PluginError(f"index plugin 'obindex-ivf': cannot read centroids {name!r} ({path}): {exc}") from None
+                raise PluginError(f"index plugin {plugin!r}: cannot read centroids {name!r} ({path}): {exc}") from None
             if centroids.ndim != 2 or centroids.shape[0] < 1:
-                raise PluginError(f"index plugin 'obindex-ivf': centroids {path} must be an nlist x bytes array")
-            _LOADED[name] = centroids
-        return _LOADED[name]
+                raise PluginError(f"index plugin {plugin!r}: centroids {path} must be an nlist x {columns} array")
+            _LOADED[plugin, name] = centroids
+        return _LOADED[plugin, name]
+
+
+def load_centroids(name: str) -> np.ndarray:
+    """The binary centroids (nlist x bytes, uint8) of a shipped set by name, or of an ``.npz`` file by path."""
+    return read_centroids(name, SHIPPED, np.uint8, "obindex-ivf", "bytes")
 
 
 def train_centroids(descriptors: np.ndarray, nlist: int, seed: int = 1234, iterations: int = 10) -> np.ndarray:

@@ -14,34 +14,18 @@ from __future__ import annotations
 
 import argparse
 import io
-import threading
 from pathlib import Path
 
 import numpy as np
 
-from .binary_centroids import synthetic_descriptors
+from .binary_centroids import read_centroids, synthetic_descriptors
 
 SHIPPED = {"xfeat1024": Path(__file__).with_name("float_centroids_xfeat1024.npz")}
-_LOADED: dict[str, np.ndarray] = {}
-_LOCK = threading.Lock()
 
 
 def load_float_centroids(name: str) -> np.ndarray:
     """The centroids (nlist x dim, float32, unit rows) of a shipped set by name, or of an ``.npz`` by path."""
-    from loopclosure.errors import PluginError
-
-    path = SHIPPED.get(name, Path(name))
-    with _LOCK:
-        if name not in _LOADED:
-            try:
-                with np.load(path) as data:
-                    centroids = np.ascontiguousarray(data["centroids"], dtype=np.float32)
-            except (OSError, KeyError, ValueError) as exc:
-                raise PluginError(f"index plugin 'float-index': cannot read centroids {name!r} ({path}): {exc}") from None
-            if centroids.ndim != 2 or centroids.shape[0] < 1:
-                raise PluginError(f"index plugin 'float-index': centroids {path} must be an nlist x dim array")
-            _LOADED[name] = centroids
-        return _LOADED[name]
+    return read_centroids(name, SHIPPED, np.float32, "float-index", "dim")
 
 
 def train_float_centroids(descriptors: np.ndarray, nlist: int, seed: int = 1234, iterations: int = 20) -> np.ndarray:
