@@ -35,6 +35,34 @@ def test_pipeline_on_a_short_generated_drive(tmp_path):
     tum = np.loadtxt(tmp_path / "optimized.tum.txt")
     assert tum.shape == (s["keyframes"], 8)
     assert np.allclose(kitti[:, [3, 7, 11]], tum[:, 1:4], atol=1e-6)
+    # the ground truth of the keyframes is written beside them, so a trajectory tool (evo -a) aligns
+    # the files as the summary's ATE does
+    truth = np.loadtxt(tmp_path / "ground_truth.kitti.txt")
+    assert truth.shape == kitti.shape
+    assert np.allclose(np.loadtxt(tmp_path / "ground_truth.tum.txt")[:, 0], tum[:, 0])
+    from loopclosure_slam.geometry import align_rigid, transform_points
+
+    est, ref = kitti[:, [3, 7, 11]], truth[:, [3, 7, 11]]
+    aligned = transform_points(align_rigid(est, ref), est)
+    assert np.sqrt(np.mean(np.sum((aligned - ref) ** 2, axis=1))) == pytest.approx(s["ate_optimized_m"], abs=1e-3)
+
+
+def test_the_plot_has_error_panels_when_there_is_a_ground_truth(tmp_path):
+    """With a ground truth the figure adds the error along each aligned trajectory and against the
+    distance driven; without one it is the top view alone."""
+    import matplotlib.image as mpimg
+
+    from loopclosure_slam.outputs import write_plot
+
+    t = np.linspace(0, 2 * np.pi, 60)
+    truth = np.tile(np.eye(4), (60, 1, 1))
+    truth[:, 0, 3], truth[:, 2, 3] = 20 * np.cos(t), 10 * np.sin(t)
+    moved = truth.copy()
+    moved[:, 0, 3] += 3.0  # the same drive, 3 m off: after alignment it lies on the ground truth
+    write_plot(tmp_path / "aligned.png", moved, moved, truth, [], "test")
+    write_plot(tmp_path / "plain.png", moved, moved, None, [], "test")
+    aligned, plain = mpimg.imread(tmp_path / "aligned.png"), mpimg.imread(tmp_path / "plain.png")
+    assert aligned.shape[0] > plain.shape[0] and aligned.shape[1] > plain.shape[1]  # 2x2 panels with the truth
 
 
 def test_kitti_and_tum_formats():

@@ -28,11 +28,15 @@ def tum_text(poses: np.ndarray, stamps: np.ndarray) -> str:
     return "".join(lines)
 
 
-def write_trajectories(out: Path, odometry: np.ndarray, optimized: np.ndarray, stamps: np.ndarray) -> None:
-    atomic_write_text(out / "odometry.kitti.txt", kitti_text(odometry))
-    atomic_write_text(out / "odometry.tum.txt", tum_text(odometry, stamps))
-    atomic_write_text(out / "optimized.kitti.txt", kitti_text(optimized))
-    atomic_write_text(out / "optimized.tum.txt", tum_text(optimized, stamps))
+def write_trajectories(out: Path, odometry: np.ndarray, optimized: np.ndarray, stamps: np.ndarray,
+                       ground_truth: np.ndarray | None = None) -> None:
+    """Keyframe camera poses in KITTI and TUM formats (with the ground truth's when there is one)."""
+    pairs = [("odometry", odometry), ("optimized", optimized)]
+    if ground_truth is not None:
+        pairs.append(("ground_truth", ground_truth))
+    for name, poses in pairs:
+        atomic_write_text(out / f"{name}.kitti.txt", kitti_text(poses))
+        atomic_write_text(out / f"{name}.tum.txt", tum_text(poses, stamps))
 
 
 def write_loops(out: Path, keyframe_frames: list[int], accepted: list[LoopConstraint],
@@ -50,31 +54,82 @@ def write_loops(out: Path, keyframe_frames: list[int], accepted: list[LoopConstr
 
 
 def write_plot(path: Path, odometry: np.ndarray, optimized: np.ndarray, ground_truth: np.ndarray | None,
-               loops: list[LoopConstraint], title: str) -> None:
-    """Top view (x, z for camera-frame KITTI poses) of the trajectories with the loop constraints."""
+               loops: list[LoopConstraint], title: str, rejected: set[int] | None = None) -> None:
+    """The trajectories seen from above (x, z of camera-frame KITTI poses), each aligned to the
+    ground truth as the ATE is (the best rigid motion, as evo's ``-a``): odometry and optimised
+    with the loop constraints between their two poses (those the back end rejected in orange),
+    the error along each trajectory in colour, and the error against the distance driven."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
 
-    def xy(poses):
-        return poses[:, 0, 3], poses[:, 2, 3]
+    from .geometry import align_rigid, transform_points
 
-    fig, ax = plt.subplots(figsize=(7, 7))
+    rejected = rejected or set()
+    odo = odometry[:, :3, 3]
+    opt = optimized[:, :3, 3]
     if ground_truth is not None:
-        ax.plot(*xy(ground_truth), color="0.6", lw=2.5, label="ground truth")
-    ax.plot(*xy(odometry), color="tab:red", lw=1.2, label="odometry (KISS-ICP)")
-    ax.plot(*xy(optimized), color="tab:blue", lw=1.2, label="optimised")
+        gt = ground_truth[:, :3, 3]
+        odo = transform_points(align_rigid(odo, gt), odo)
+        opt = transform_points(align_rigid(opt, gt), opt)
+        fig, axes = plt.subplots(2, 2, figsize=(13, 12))
+        ax = axes[0, 0]
+    else:
+        fig, ax = plt.subplots(figsize=(7, 7))
+
+    def top(p):
+        return p[:, 0], p[:, 2]
+
+    if ground_truth is not None:
+        ax.plot(*top(gt), color="0.55", lw=3.0, label="ground truth", zorder=1)
+    ax.plot(*top(odo), color="tab:red", lw=1.3, ls="--", label="odometry (KISS-ICP)", zorder=2)
+    ax.plot(*top(opt), color="tab:blue", lw=1.3, label="optimised", zorder=3)
     for n, c in enumerate(loops):
-        a, b = optimized[c.i], optimized[c.j]
-        ax.plot([a[0, 3], b[0, 3]], [a[2, 3], b[2, 3]], color="tab:green", lw=0.8,
-                label="loop constraints" if n == 0 else None)
+        bad = n in rejected
+        a, b = opt[c.i], opt[c.j]
+        ax.plot([a[0], b[0]], [a[2], b[2]], color="tab:orange" if bad else "tab:green", lw=0.8, zorder=4,
+                label=None)
+    if loops:
+        ax.plot([], [], color="tab:green", lw=0.8, label="loop constraints")
+    if rejected:
+        ax.plot([], [], color="tab:orange", lw=0.8, label="rejected by the back end")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
-    ax.set_title(title)
-    ax.legend(loc="best")
+    ax.set_title(title + (" (aligned to the ground truth as the ATE)" if ground_truth is not None else ""))
+    ax.legend(loc="best", fontsize=8)
+    if ground_truth is not None:
+        err_odo = np.linalg.norm(odo - gt, axis=1)
+        err_opt = np.linalg.norm(opt - gt, axis=1)
+        vmax = float(max(err_odo.max(), err_opt.max(), 1e-6))
+        for axis, points, err, name in ((axes[1, 0], odo, err_odo, "odometry"), (axes[1, 1], opt, err_opt, "optimised")):
+            axis.plot(*top(gt), color="0.85", lw=3.0, zorder=1)
+            xy = np.stack(top(points), axis=1)
+            segments = np.stack([xy[:-1], xy[1:]], axis=1)
+            lines = LineCollection(segments, cmap="inferno_r", norm=plt.Normalize(0, vmax), lw=2.5, zorder=2)
+            lines.set_array(0.5 * (err[:-1] + err[1:]))
+            axis.add_collection(lines)
+            axis.autoscale()
+            axis.set_aspect("equal", adjustable="datalim")
+            rmse = float(np.sqrt(np.mean(err**2)))
+            axis.set_title(f"{name}: position error along the trajectory (ATE {rmse:.3f} m)")
+            axis.set_xlabel("x [m]")
+            axis.set_ylabel("z [m]")
+            fig.colorbar(lines, ax=axis, label="error [m]", shrink=0.8)
+        driven = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(gt, axis=0), axis=1))])
+        e = axes[0, 1]
+        e.plot(driven, err_odo, color="tab:red", ls="--", label=f"odometry (ATE {np.sqrt(np.mean(err_odo**2)):.3f} m)")
+        e.plot(driven, err_opt, color="tab:blue", label=f"optimised (ATE {np.sqrt(np.mean(err_opt**2)):.3f} m)")
+        for c in loops:
+            e.axvline(driven[c.j], color="tab:green", lw=0.3, alpha=0.4)
+        e.set_xlabel("distance driven [m]")
+        e.set_ylabel("position error after alignment [m]")
+        e.set_title("error against distance (green: keyframes that closed a loop)")
+        e.legend(loc="best")
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
+    fig.tight_layout()
+    fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())

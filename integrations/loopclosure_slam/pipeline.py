@@ -179,13 +179,10 @@ def _write(out: Path, seq: SensorSequence, state: SlamState, values, params: Sla
     optimized = _to_camera(graph.trajectory(values), seq.T_cam_velo)
     frames = state.keyframe_frames
     stamps = seq.times[frames] if seq.times is not None else np.asarray(frames, dtype=np.float64)
-    write_trajectories(out, odometry, optimized, stamps)
+    gt = seq.gt_poses[frames] if seq.gt_poses is not None else None
+    write_trajectories(out, odometry, optimized, stamps, gt)
     graph.write_g2o(out / "pose_graph.g2o", values)
     write_loops(out, frames, state.closer.constraints, state.closer.rejections)
-    gt = seq.gt_poses[frames] if seq.gt_poses is not None else None
-    if gt is not None:
-        atomic_write_text(out / "ground_truth.kitti.txt", "".join(
-            " ".join(f"{v:.9e}" for v in T[:3].ravel()) + "\n" for T in gt))
     write_plot(out / "trajectory.png", odometry, optimized, gt, state.closer.constraints, f"{seq.name}: SLAM")
     summary = {
         "source": str(seq.root),

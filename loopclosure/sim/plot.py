@@ -20,14 +20,20 @@ def plot_trajectory(xy: np.ndarray, t: np.ndarray, locations: Sequence[int | Non
     import matplotlib.pyplot as plt
 
     loc = np.array([-1 if v is None else v for v in locations])
-    fig = plt.figure(figsize=(12, 5.5))
+    fig = plt.figure(figsize=(15, 6))
     ax = fig.add_subplot(1, 2, 1)
     ax3 = fig.add_subplot(1, 2, 2, projection="3d")
     ok = loc >= 0
-    colours = plt.get_cmap("tab20")(np.mod(loc[ok], 20))
+    cmap = plt.get_cmap("tab20")
+    colours = cmap(np.mod(loc[ok], 20))
     ax.plot(xy[:, 0], xy[:, 1], color="0.8", lw=0.8, zorder=1)
     ax.scatter(xy[ok, 0], xy[ok, 1], c=colours, s=6, zorder=2)
     ax3.scatter(xy[ok, 0], xy[ok, 1], t[ok], c=colours, s=3)
+    ids, counts = np.unique(loc[ok], return_counts=True)
+    for k, n in zip(ids[:30], counts[:30]):  # one legend entry per location (colours repeat after 20)
+        ax.scatter([], [], color=cmap(int(k) % 20), s=20, label=f"location {k} ({n} images)")
+    if len(ids) > 30:
+        ax.scatter([], [], color="white", s=0, label=f"... {len(ids) - 30} more")
     for q, m, correct in loops:
         colour = "tab:green" if correct else "tab:red"
         ax.plot(*zip(xy[q], xy[m]), color=colour, lw=1.2, zorder=3)
@@ -36,7 +42,10 @@ def plot_trajectory(xy: np.ndarray, t: np.ndarray, locations: Sequence[int | Non
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(title or "ground truth drive, coloured by location; loops (green right, red wrong)")
+    ax.plot([], [], color="tab:green", lw=1.2, label="loop (true)")
+    ax.plot([], [], color="tab:red", lw=1.2, label="loop (false)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7, ncol=1 + len(ids) // 16, frameon=False)
+    ax.set_title(title or f"ground truth drive, coloured by location ({len(ids)} locations); loops")
     ax3.set_xlabel("x (m)")
     ax3.set_ylabel("y (m)")
     ax3.set_zlabel("time (s)")
