@@ -144,9 +144,9 @@ def written(argv: list[str]) -> list[str]:
     if command == "sim":
         return [f"{out}/world.json", f"{out}/sequences/00/poses.txt", f"{out}/groundtruth/loops.txt"]
     if command == "demo":
-        return [f"{out}/summary.json", f"{out}/trajectory.png"]
+        return [f"{out}/summary.json", f"{out}/trajectory.png", f"{out}/index.html"]
     if command == "slam":
-        return [f"{out}/summary.json", f"{out}/optimized.kitti.txt", f"{out}/pose_graph.g2o"]
+        return [f"{out}/summary.json", f"{out}/optimized.kitti.txt", f"{out}/pose_graph.g2o", f"{out}/index.html"]
     if command == "describe":
         return [out, f"{out}.json"]
     return [out] if out else []

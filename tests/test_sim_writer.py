@@ -137,3 +137,10 @@ def test_demo_writes_the_run_folder_with_precision_and_recall(tmp_path: Path) ->
     assert [truth.matches(i).tolist() for i in range(240)] == seq.ground_truth_loops(crit)
     # the second lap is found, and every detection sees the facades of its match
     assert summary["recall"] > 0.5 and summary["precision"] == 1.0
+    # the page shows the plot it links and the headline numbers
+    import re
+
+    page = (tmp_path / "index.html").read_text()
+    linked = re.findall(r"<img src='([^']+)'", page)
+    assert linked == ["trajectory.png"] and all((tmp_path / name).is_file() for name in linked)
+    assert f"{saved['recall']:.3f}" in page and f"{saved['precision']:.3f}" in page

@@ -45,6 +45,8 @@ def test_pipeline_on_a_short_generated_drive(tmp_path):
     est, ref = kitti[:, [3, 7, 11]], truth[:, [3, 7, 11]]
     aligned = transform_points(align_rigid(est, ref), est)
     assert np.sqrt(np.mean(np.sum((aligned - ref) ** 2, axis=1))) == pytest.approx(s["ate_optimized_m"], abs=1e-3)
+    page = (tmp_path / "index.html").read_text()
+    assert "<img src='trajectory.png'" in page and f"{s['ate_optimized_m']:.3f}" in page
 
 
 def test_the_plot_has_error_panels_when_there_is_a_ground_truth(tmp_path):

@@ -133,3 +133,23 @@ def write_plot(path: Path, odometry: np.ndarray, optimized: np.ndarray, ground_t
     fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def write_slam_page(out: Path, name: str, summary: dict) -> Path:
+    """``out/index.html``: the plot and the summary's numbers, for someone who opens the folder in a browser."""
+    from loopclosure.evaluation.plots import write_page
+
+    out = Path(out).resolve()  # the plot is linked relative to the page
+    facts = [("keyframes", str(summary["keyframes"])),
+             ("loops accepted / rejected", f"{summary['loops_accepted']} / {summary['loops_rejected']}")]
+    if "ate_odometry_m" in summary:
+        facts += [("ATE odometry (m, after rigid alignment)", f"{summary['ate_odometry_m']:.3f}"),
+                  ("ATE optimised (m, after rigid alignment)", f"{summary['ate_optimized_m']:.3f}"),
+                  ("ATE odometry / optimised with a uniform scale removed (m)",
+                   f"{summary['ate_odometry_scale_corrected_m']:.3f} / {summary['ate_optimized_scale_corrected_m']:.3f}")]
+    intro = ["LiDAR odometry (KISS-ICP) between keyframes, visual loop closures verified by ICP, both in a "
+             "GTSAM pose graph. The plot shows the trajectories from above"
+             + (", aligned to the ground truth as the ATE is, with the error along each one." if "ate_odometry_m" in summary
+                else "."), "Every number is in summary.json; the trajectories are in KITTI and TUM form beside it."]
+    return write_page(out, f"SLAM on {name}", intro=intro, facts=facts,
+                      figures=[(out / "trajectory.png", "trajectories and loop constraints")])

@@ -24,7 +24,7 @@ from .constraints import LoopConstraint, RegistrationParams
 from .geometry import ate_rmse, change_frame, invert, pose_error, relative
 from .kitti import open_sequence
 from .odometry import KeyframePolicy, KeyframeSelector, LidarOdometry, kiss_config
-from .outputs import write_loops, write_plot, write_trajectories
+from .outputs import write_loops, write_plot, write_slam_page, write_trajectories
 from .posegraph import PoseGraph, RobustKernel
 from .sources import SensorSequence
 
@@ -209,5 +209,6 @@ def _write(out: Path, seq: SensorSequence, state: SlamState, values, params: Sla
     atomic_write_text(out / "slam_config.json", json.dumps(asdict(params), indent=2) + "\n")
     write_config(config, out / "config.yaml")
     atomic_write_text(out / "timings.jsonl", "".join(json.dumps(t) + "\n" for t in state.timings))
+    write_slam_page(out, seq.name, summary)
     return SlamResult(summary, frames, odometry, optimized, np.asarray(stamps, dtype=np.float64),
                       [(c.i, c.j) for c in state.closer.constraints])

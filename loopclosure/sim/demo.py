@@ -107,4 +107,26 @@ def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width:
         extra.update(result or {})
     extra["demo_runtime_s"] = round(time.perf_counter() - t0, 2)
     ctx.summary = write_run(ctx.run, ctx.config, out, extra=extra)
+    _write_page(out, ctx.summary)
     return ctx.summary
+
+
+def _write_page(out: Path, summary: dict) -> None:
+    """``out/index.html``: the demo's plots with its headline numbers."""
+    from ..evaluation.plots import write_page
+
+    out = Path(out).resolve()  # the figures are linked relative to the page
+    facts = [("precision", f"{summary['precision']:.3f}"), ("recall", f"{summary['recall']:.3f}"),
+             ("loops found (true / false)", f"{summary['tp']} / {summary['fp']}"),
+             ("locations of the hierarchy", str(summary["locations"])),
+             ("per frame, median (ms)", f"{summary['per_frame_ms']['median']:.1f}")]
+    figures = [(out / "trajectory.png", "the drive coloured by location, loops true (green) and false (red)")]
+    slam = summary.get("slam") or {}
+    if "ate_odometry_m" in slam:
+        facts += [("ATE odometry / optimised (m)", f"{slam['ate_odometry_m']:.3f} / {slam['ate_optimized_m']:.3f}")]
+        figures.append((out / "slam" / "trajectory.png", "SLAM: trajectories aligned to the ground truth"))
+    facts.append(("whole demo (s)", f"{summary['demo_runtime_s']:.0f}"))
+    intro = [f"{summary['source']}: the detector's loops scored against the world's own ground truth"
+             + (", then the SLAM pipeline over the same drive." if slam else "."),
+             "Every number is in summary.json (slam/summary.json for the SLAM run)."]
+    write_page(out, "loopclosure demo", intro=intro, facts=facts, figures=[f for f in figures if f[0].is_file()])
