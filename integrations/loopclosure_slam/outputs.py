@@ -54,11 +54,11 @@ def write_loops(out: Path, keyframe_frames: list[int], accepted: list[LoopConstr
 
 
 def write_plot(path: Path, odometry: np.ndarray, optimized: np.ndarray, ground_truth: np.ndarray | None,
-               loops: list[LoopConstraint], title: str, rejected: set[int] | None = None) -> None:
+               loops: list[LoopConstraint], title: str) -> None:
     """The trajectories seen from above (x, z of camera-frame KITTI poses), each aligned to the
     ground truth as the ATE is (the best rigid motion, as evo's ``-a``): odometry and optimised
-    with the loop constraints between their two poses (those the back end rejected in orange),
-    the error along each trajectory in colour, and the error against the distance driven."""
+    with the loop constraints between their two poses, the error along each trajectory in colour,
+    and the error against the distance driven."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -67,7 +67,6 @@ def write_plot(path: Path, odometry: np.ndarray, optimized: np.ndarray, ground_t
 
     from .geometry import align_rigid, transform_points
 
-    rejected = rejected or set()
     odo = odometry[:, :3, 3]
     opt = optimized[:, :3, 3]
     if ground_truth is not None:
@@ -87,14 +86,9 @@ def write_plot(path: Path, odometry: np.ndarray, optimized: np.ndarray, ground_t
     ax.plot(*top(odo), color="tab:red", lw=1.3, ls="--", label="odometry (KISS-ICP)", zorder=2)
     ax.plot(*top(opt), color="tab:blue", lw=1.3, label="optimised", zorder=3)
     for n, c in enumerate(loops):
-        bad = n in rejected
         a, b = opt[c.i], opt[c.j]
-        ax.plot([a[0], b[0]], [a[2], b[2]], color="tab:orange" if bad else "tab:green", lw=0.8, zorder=4,
-                label=None)
-    if loops:
-        ax.plot([], [], color="tab:green", lw=0.8, label="loop constraints")
-    if rejected:
-        ax.plot([], [], color="tab:orange", lw=0.8, label="rejected by the back end")
+        ax.plot([a[0], b[0]], [a[2], b[2]], color="tab:green", lw=0.8, zorder=4,
+                label="loop constraints" if n == 0 else None)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
@@ -103,8 +97,10 @@ def write_plot(path: Path, odometry: np.ndarray, optimized: np.ndarray, ground_t
     if ground_truth is not None:
         err_odo = np.linalg.norm(odo - gt, axis=1)
         err_opt = np.linalg.norm(opt - gt, axis=1)
+        ate_odo, ate_opt = (float(np.sqrt(np.mean(err**2))) for err in (err_odo, err_opt))
         vmax = float(max(err_odo.max(), err_opt.max(), 1e-6))
-        for axis, points, err, name in ((axes[1, 0], odo, err_odo, "odometry"), (axes[1, 1], opt, err_opt, "optimised")):
+        for axis, points, err, ate, name in ((axes[1, 0], odo, err_odo, ate_odo, "odometry"),
+                                             (axes[1, 1], opt, err_opt, ate_opt, "optimised")):
             axis.plot(*top(gt), color="0.85", lw=3.0, zorder=1)
             xy = np.stack(top(points), axis=1)
             segments = np.stack([xy[:-1], xy[1:]], axis=1)
@@ -113,15 +109,14 @@ def write_plot(path: Path, odometry: np.ndarray, optimized: np.ndarray, ground_t
             axis.add_collection(lines)
             axis.autoscale()
             axis.set_aspect("equal", adjustable="datalim")
-            rmse = float(np.sqrt(np.mean(err**2)))
-            axis.set_title(f"{name}: position error along the trajectory (ATE {rmse:.3f} m)")
+            axis.set_title(f"{name}: position error along the trajectory (ATE {ate:.3f} m)")
             axis.set_xlabel("x [m]")
             axis.set_ylabel("z [m]")
             fig.colorbar(lines, ax=axis, label="error [m]", shrink=0.8)
         driven = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(gt, axis=0), axis=1))])
         e = axes[0, 1]
-        e.plot(driven, err_odo, color="tab:red", ls="--", label=f"odometry (ATE {np.sqrt(np.mean(err_odo**2)):.3f} m)")
-        e.plot(driven, err_opt, color="tab:blue", label=f"optimised (ATE {np.sqrt(np.mean(err_opt**2)):.3f} m)")
+        e.plot(driven, err_odo, color="tab:red", ls="--", label=f"odometry (ATE {ate_odo:.3f} m)")
+        e.plot(driven, err_opt, color="tab:blue", label=f"optimised (ATE {ate_opt:.3f} m)")
         for c in loops:
             e.axvline(driven[c.j], color="tab:green", lw=0.3, alpha=0.4)
         e.set_xlabel("distance driven [m]")

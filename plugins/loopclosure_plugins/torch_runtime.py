@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -89,3 +89,18 @@ def batch_tensor(frames: Sequence[Frame], width: int, height: int, mean: np.ndar
     if mean is not None:
         array = (array - mean) / std
     return torch.from_numpy(np.ascontiguousarray(array.transpose(0, 3, 1, 2)))
+
+
+def describe_in_batches(frames: Sequence[Frame], batch_size: int, dim: int,
+                        describe_chunk: Callable[[Sequence[Frame]], "object"]) -> np.ndarray:
+    """``len(frames) x dim`` float32 descriptors, ``describe_chunk`` (a tensor or array per chunk of at
+    most ``batch_size`` frames) run under torch's inference mode."""
+    import torch
+
+    out = np.zeros((len(frames), dim), dtype=np.float32)
+    with torch.inference_mode():
+        for start in range(0, len(frames), batch_size):
+            chunk = frames[start:start + batch_size]
+            values = describe_chunk(chunk)
+            out[start:start + len(chunk)] = values.float().cpu().numpy() if torch.is_tensor(values) else values
+    return out

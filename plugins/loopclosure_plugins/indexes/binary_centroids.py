@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import threading
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -76,26 +77,32 @@ def synthetic_descriptors(frames: int, seed: int, step: int, features: str = "or
     return np.concatenate([extractor.extract(seq[i].image).descriptors for i in range(0, frames, step)])
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description="Train coarse binary centroids on a synthetic drive.")
+def training_command(kind: str, default_features: str, train, columns: Callable[[np.ndarray], str]) -> None:
+    """``python -m`` entry point shared by both centroid sets: train on a synthetic drive, write the ``.npz``."""
+    import io
+
+    from loopclosure.io import atomic_write_bytes
+
+    ap = argparse.ArgumentParser(description=f"Train coarse {kind} centroids on a synthetic drive.")
     ap.add_argument("--out", type=Path, required=True, help=".npz file to write")
-    ap.add_argument("--features", default="orb")
+    ap.add_argument("--features", default=default_features)
     ap.add_argument("--nlist", type=int, default=1024)
     ap.add_argument("--frames", type=int, default=3000, help="length of the synthetic drive")
     ap.add_argument("--step", type=int, default=30, help="use every step-th frame")
     ap.add_argument("--world-seed", type=int, default=1001)
     args = ap.parse_args()
-    from loopclosure.io import atomic_write_bytes
-    import io
-
     descriptors = synthetic_descriptors(args.frames, args.world_seed, args.step, args.features)
-    centroids = train_centroids(descriptors, args.nlist)
+    centroids = train(descriptors, args.nlist)
     buffer = io.BytesIO()
     np.savez(buffer, centroids=centroids, features=args.features, world_seed=args.world_seed,
              frames=args.frames, step=args.step, training_descriptors=len(descriptors))
     atomic_write_bytes(args.out, buffer.getvalue())
-    print(f"{args.out}: {centroids.shape[0]} centroids of {centroids.shape[1] * 8} bits "
+    print(f"{args.out}: {centroids.shape[0]} centroids of {columns(centroids)} "
           f"from {len(descriptors)} {args.features} descriptors")
+
+
+def main() -> None:
+    training_command("binary", "orb", train_centroids, lambda c: f"{c.shape[1] * 8} bits")
 
 
 if __name__ == "__main__":

@@ -12,13 +12,11 @@ other 64-d unit descriptors work with these centroids, only with less even lists
 
 from __future__ import annotations
 
-import argparse
-import io
 from pathlib import Path
 
 import numpy as np
 
-from .binary_centroids import read_centroids, synthetic_descriptors
+from .binary_centroids import read_centroids, training_command
 
 SHIPPED = {"xfeat1024": Path(__file__).with_name("float_centroids_xfeat1024.npz")}
 
@@ -41,24 +39,7 @@ def train_float_centroids(descriptors: np.ndarray, nlist: int, seed: int = 1234,
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description="Train coarse float centroids on a synthetic drive.")
-    ap.add_argument("--out", type=Path, required=True, help=".npz file to write")
-    ap.add_argument("--features", default="xfeat")
-    ap.add_argument("--nlist", type=int, default=1024)
-    ap.add_argument("--frames", type=int, default=3000, help="length of the synthetic drive")
-    ap.add_argument("--step", type=int, default=30, help="use every step-th frame")
-    ap.add_argument("--world-seed", type=int, default=1001)
-    args = ap.parse_args()
-    from loopclosure.io import atomic_write_bytes
-
-    descriptors = synthetic_descriptors(args.frames, args.world_seed, args.step, args.features)
-    centroids = train_float_centroids(descriptors, args.nlist)
-    buffer = io.BytesIO()
-    np.savez(buffer, centroids=centroids, features=args.features, world_seed=args.world_seed,
-             frames=args.frames, step=args.step, training_descriptors=len(descriptors))
-    atomic_write_bytes(args.out, buffer.getvalue())
-    print(f"{args.out}: {centroids.shape[0]} centroids of {centroids.shape[1]} dimensions "
-          f"from {len(descriptors)} {args.features} descriptors")
+    training_command("float", "xfeat", train_float_centroids, lambda c: f"{c.shape[1]} dimensions")
 
 
 if __name__ == "__main__":

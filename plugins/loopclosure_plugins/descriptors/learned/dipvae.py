@@ -10,7 +10,7 @@ import numpy as np
 from loopclosure.errors import InputError
 from loopclosure.types import Frame
 
-from ...torch_runtime import batch_tensor, torch_device
+from ...torch_runtime import batch_tensor, describe_in_batches, torch_device
 from .weights import load_torch, resolve
 
 WEIGHTS_FORMAT = "loopclosure-dipvae-1"
@@ -67,10 +67,8 @@ class DipVaeDescriptor:
     def describe_batch(self, frames: Sequence[Frame]) -> np.ndarray:
         import torch
 
-        out = np.zeros((len(frames), self.dim), dtype=np.float32)
-        with torch.inference_mode():
-            for start in range(0, len(frames), self.batch_size):
-                chunk = frames[start:start + self.batch_size]
-                x = batch_tensor(chunk, self.size, self.size, equalize=self.equalize).to(self.device).contiguous(memory_format=torch.channels_last)
-                out[start:start + len(chunk)] = self.encoder.mean(x).float().cpu().numpy()
-        return out
+        def mean(chunk: Sequence[Frame]):
+            x = batch_tensor(chunk, self.size, self.size, equalize=self.equalize).to(self.device)
+            return self.encoder.mean(x.contiguous(memory_format=torch.channels_last))
+
+        return describe_in_batches(frames, self.batch_size, self.dim, mean)

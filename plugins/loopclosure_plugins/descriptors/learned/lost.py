@@ -9,9 +9,10 @@ import numpy as np
 from loopclosure.errors import PluginError
 from loopclosure.types import Frame
 
+from ...torch_runtime import describe_in_batches
+from ..segmenters import check_labels
 from .backbone import Backbone
 from .netvlad import VLAD_BLOCK
-from ..segmenters import check_labels
 
 # the median distance between consecutive frames (every 5th frame, 0.5 s apart) of two drives of
 # the synthetic world (seeds 0 and 1, 300 frames, 320 x 240, 9 classes, frame-labels): 0.406 and 0.380
@@ -67,15 +68,13 @@ class LostDescriptor:
         import torch
         from torch.nn import functional as F
 
-        out = np.zeros((len(frames), self.dim), dtype=np.float32)
-        with torch.inference_mode():
-            for start in range(0, len(frames), self.batch_size):
-                chunk = frames[start:start + self.batch_size]
-                (features,) = self.backbone(chunk)  # N x D x h x w
-                n, d, h, w = features.shape
-                weights = torch.from_numpy(np.stack([self.class_weights(f, h, w) for f in chunk])).to(features.device)
-                mass = weights.flatten(2).sum(-1, keepdim=True)  # N x C x 1
-                pooled = torch.einsum("nchw,ndhw->ncd", weights, features) / mass.clamp(min=1e-6)
-                pooled = F.normalize(pooled, dim=2)  # per-class blocks; empty classes stay zero
-                out[start:start + n] = F.normalize(pooled.flatten(1), dim=1).cpu().numpy()
-        return out
+        def pooled_by_class(chunk: Sequence[Frame]):
+            (features,) = self.backbone(chunk)  # N x D x h x w
+            n, d, h, w = features.shape
+            weights = torch.from_numpy(np.stack([self.class_weights(f, h, w) for f in chunk])).to(features.device)
+            mass = weights.flatten(2).sum(-1, keepdim=True)  # N x C x 1
+            pooled = torch.einsum("nchw,ndhw->ncd", weights, features) / mass.clamp(min=1e-6)
+            pooled = F.normalize(pooled, dim=2)  # per-class blocks; empty classes stay zero
+            return F.normalize(pooled.flatten(1), dim=1)
+
+        return describe_in_batches(frames, self.batch_size, self.dim, pooled_by_class)

@@ -11,7 +11,7 @@ from loopclosure.errors import InputError
 from loopclosure.types import Frame
 
 from .backbone import Backbone
-from ...torch_runtime import IMAGENET_MEAN, IMAGENET_STD, batch_tensor, torch_device
+from ...torch_runtime import IMAGENET_MEAN, IMAGENET_STD, batch_tensor, describe_in_batches, torch_device
 
 WEIGHTS_FORMAT = "loopclosure-netvlad-1"
 DEFAULT_FILE = "netvlad_lite0.npz"
@@ -51,14 +51,7 @@ class _Batched:
         return self.describe_batch([frame])[0]
 
     def describe_batch(self, frames: Sequence[Frame]) -> np.ndarray:
-        import torch
-
-        out = np.zeros((len(frames), self.dim), dtype=np.float32)
-        with torch.inference_mode():
-            for start in range(0, len(frames), self.batch_size):
-                chunk = frames[start:start + self.batch_size]
-                out[start:start + len(chunk)] = self._describe(chunk).float().cpu().numpy()
-        return out
+        return describe_in_batches(frames, self.batch_size, self.dim, self._describe)
 
 
 class NetVladDescriptor(_Batched):
