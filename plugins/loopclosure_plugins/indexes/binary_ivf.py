@@ -32,7 +32,6 @@ import numpy as np
 
 from loopclosure.errors import PluginError
 
-from .binary_centroids import load_centroids
 from ..faiss_threads import set_faiss_threads
 from .postings import Postings, scores_by_image
 
@@ -78,8 +77,12 @@ _TOKENS = itertools.count()
 _QUANTIZERS_LOCK = threading.Lock()
 
 
-def shared_quantizer(name: str, load=load_centroids) -> SharedQuantizer:
-    """One quantizer per centroid set and process, shared by every index built with it."""
+def shared_quantizer(name: str, load=None) -> SharedQuantizer:
+    """One quantizer per centroid set and process, shared by every index built with it (``load``: the
+    centroids' reader, the binary sets' by default, imported only here so that ``python -m`` runs the
+    centroid modules as scripts)."""
+    if load is None:
+        from .binary_centroids import load_centroids as load
     with _QUANTIZERS_LOCK:
         if name not in _QUANTIZERS:
             _QUANTIZERS[name] = SharedQuantizer(load(name))
