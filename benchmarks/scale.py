@@ -93,12 +93,25 @@ def read_frame(fh, i: int) -> np.ndarray:
     return np.frombuffer(fh.read(WIDTH * HEIGHT), dtype=np.uint8).reshape(HEIGHT, WIDTH)
 
 
-def _rss_mb() -> float:
+def _rss_mb(field: str = "VmRSS") -> float:
+    """Resident memory in MB: all of it (VmRSS), or its anonymous part (RssAnon: not file pages a map maps)."""
     with open("/proc/self/status") as fh:
         for line in fh:
-            if line.startswith("VmRSS:"):
+            if line.startswith(field + ":"):
                 return int(line.split()[1]) / 1024.0
     return float("nan")
+
+
+def load_worker(store: Path, out: Path) -> None:
+    """(Child process) load a map folder as a new process would; write the seconds and memory it took."""
+    from loopclosure.persistence import load_map
+
+    base = _rss_mb()
+    t0 = time.perf_counter()
+    det, _ = load_map(store, fps=10.0)
+    seconds = time.perf_counter() - t0
+    out.write_text(json.dumps({"images": len(det), "load_s": round(seconds, 3), "rss_mb": round(_rss_mb(), 1),
+                               "rss_anon_mb": round(_rss_mb("RssAnon"), 1), "rss_before_mb": round(base, 1)}))
 
 
 def make_config(descriptor: str, index: str, flat: bool, overrides: list[str], config: str | None = None):
@@ -109,9 +122,15 @@ def make_config(descriptor: str, index: str, flat: bool, overrides: list[str], c
 
 
 def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descriptor: str, index: str,
-             out: Path, overrides: list[str], config_file: str | None = None) -> None:
-    """(Child process) run the detector over the cached frames; write per-frame records as .npz."""
+             out: Path, overrides: list[str], config_file: str | None = None, checkpoint_every: int = 0,
+             load_at: tuple[int, ...] = ()) -> None:
+    """(Child process) run the detector over the cached frames; write per-frame records as .npz.
+
+    With ``checkpoint_every``, the map is checkpointed into a folder beside ``out`` every that many
+    frames (and at each size in ``load_at``, where a new process then loads it); checkpoints are
+    timed on their own, outside the per-frame times."""
     from loopclosure.detector import LoopDetector
+    from loopclosure.persistence import save_map
     from loopclosure.types import Frame
 
     seq_fps = 10.0
@@ -122,7 +141,14 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
                locations_searched=np.zeros(frames, np.int64), locations=np.zeros(frames, np.int64),
                candidate=np.full(frames, -1, np.int64), inliers=np.zeros(frames, np.int64),
                loop=np.full(frames, -1, np.int64))
-    rss_at, rss_mb = [], []
+    rss_at, rss_mb, anon_mb = [], [], []
+    ckpt: dict[str, list] = {"at": [], "s": [], "bytes": [], "disk_bytes": [], "compacted": []}
+    loads: list[dict] = []
+    store = out.with_suffix(".lcmap")
+    if checkpoint_every:
+        import shutil
+
+        shutil.rmtree(store, ignore_errors=True)
     base_rss = _rss_mb()
     load_start = os.getloadavg()
     t_start, c_start = time.perf_counter(), time.process_time()
@@ -143,14 +169,28 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
                 rec["candidate"][i], rec["inliers"][i] = r.candidate, r.candidate_inliers
             if r.loop is not None:
                 rec["loop"][i] = r.loop.match
+            if checkpoint_every and ((i + 1) % checkpoint_every == 0 or i + 1 in load_at):
+                t0 = time.perf_counter()
+                done = save_map(det, store)
+                ckpt["at"].append(i + 1)
+                ckpt["s"].append(time.perf_counter() - t0)
+                ckpt["bytes"].append(done.bytes_written)
+                ckpt["disk_bytes"].append(sum(f.stat().st_size for f in store.rglob("*") if f.is_file()))
+                ckpt["compacted"].append(done.compacted)
+                if i + 1 in load_at:
+                    report = out.with_suffix(f".load-{i + 1}.json")
+                    subprocess.run([sys.executable, __file__, "--load-worker", str(store), str(report)], check=True)
+                    loads.append(json.loads(report.read_text()))
             if i % 250 == 0 or i + 1 == frames:
                 rss_at.append(i + 1)
                 rss_mb.append(_rss_mb())
+                anon_mb.append(_rss_mb("RssAnon"))
             if (i + 1) % 1000 == 0:
                 print(f"{'flat' if flat else 'hierarchy'} {i + 1}/{frames} "
                       f"median {np.median(rec['wall_ms'][max(0, i - 999):i + 1]):.1f} ms, "
                       f"{len(det.map)} locations, RSS {_rss_mb():.0f} MB", file=sys.stderr, flush=True)
-    np.savez(out, rss_at=np.array(rss_at), rss_mb=np.array(rss_mb), base_rss_mb=base_rss,
+    np.savez(out, rss_at=np.array(rss_at), rss_mb=np.array(rss_mb), rss_anon_mb=np.array(anon_mb), base_rss_mb=base_rss,
+             **{f"checkpoint_{k}": np.array(v) for k, v in ckpt.items()}, loads=json.dumps(loads),
              peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
              total_wall_s=time.perf_counter() - t_start, total_cpu_s=time.process_time() - c_start,
              load_average=np.array([load_start, os.getloadavg()]), **rec)
@@ -166,6 +206,31 @@ def _accuracy(rec, gt, n: int) -> dict:
     best, t = pr_curve(cand, rec["inliers"][:n], sub, margin=MARGIN).recall_at_full_precision()
     return {**counts, "recall_at_100_precision": best, "t_inliers_at_100_precision": t,
             "ground_truth_queries": int(counts["tp"] + counts["fn"])}
+
+
+def _checkpoints(rec, n: int) -> dict:
+    """Checkpoint cost at map size ``n``: the checkpoints of the last 1,000 frames before it (those
+    that also compacted, apart), the folder's size and bytes per image there, and a load's cost."""
+    at = rec.get("checkpoint_at")
+    if at is None or not len(at):
+        return {}
+    window = (at > n - WINDOW) & (at <= n)
+    plain, merged = window & ~rec["checkpoint_compacted"], window & rec["checkpoint_compacted"]
+    out = {"checkpoint": {
+        "every_frames": int(np.diff(at[:2])[0]) if len(at) > 1 else int(at[0]),
+        "median_s": round(float(np.median(rec["checkpoint_s"][plain])), 4) if plain.any() else None,
+        "median_bytes": int(np.median(rec["checkpoint_bytes"][plain])) if plain.any() else None,
+        "with_compaction_max_s": round(float(rec["checkpoint_s"][merged].max()), 3) if merged.any() else None,
+        "compactions_in_window": int(merged.sum()),
+    }}
+    exact = np.flatnonzero(at == n)
+    if exact.size:
+        disk = int(rec["checkpoint_disk_bytes"][exact[0]])
+        out["map_on_disk"] = {"bytes": disk, "mb": round(disk / 1e6, 1), "bytes_per_image": round(disk / n)}
+    loads = [x for x in json.loads(str(rec["loads"])) if x["images"] == n] if "loads" in rec else []
+    if loads:
+        out["load"] = loads[0]
+    return out
 
 
 def summarise(rec, n: int, gt) -> dict:
@@ -186,6 +251,8 @@ def summarise(rec, n: int, gt) -> dict:
         "locations_searched_per_frame": summary_stats(rec["locations_searched"][:n].astype(float)),
         "locations": int(rec["locations"][n - 1]),
         "rss_mb_at_size": float(np.interp(n, rec["rss_at"], rec["rss_mb"])),
+        **({"rss_anon_mb_at_size": float(np.interp(n, rec["rss_at"], rec["rss_anon_mb"]))} if "rss_anon_mb" in rec else {}),
+        **_checkpoints(rec, n),
         **_accuracy(rec, gt, n),
     }
 
@@ -196,7 +263,7 @@ def plot(results: dict, recs: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(17, 4.5))
     for (mode, rec), colour in zip(recs.items(), ("tab:blue", "tab:orange")):
         wall = rec["wall_ms"]
         x = np.arange(1, wall.size + 1)
@@ -207,7 +274,21 @@ def plot(results: dict, recs: dict, path: Path) -> None:
             for key, style, what in (("wall_ms", "-", "wall"), ("cpu_ms", ":", "CPU")):
                 med = [np.median(rec[key][e - w:e]) for e in ends]
                 ax1.plot(ends, med, style, color=colour, label=f"{mode}: median {what} ms of {w} frames")
-        ax2.plot(rec["rss_at"], rec["rss_mb"], color=colour, label=mode)
+        ax2.plot(rec["rss_at"], rec["rss_mb"], color=colour, label=f"{mode}: RSS")
+        if "rss_anon_mb" in rec:
+            ax2.plot(rec["rss_at"], rec["rss_anon_mb"], ":", color=colour, label=f"{mode}: anonymous (not file pages)")
+        at = rec.get("checkpoint_at")
+        if at is not None and len(at):
+            merged = rec["checkpoint_compacted"].astype(bool)
+            ax3.plot(at[~merged], rec["checkpoint_s"][~merged] * 1000, ".", ms=3, color=colour,
+                     label=f"{mode}: checkpoint of {int(at[1] - at[0]) if len(at) > 1 else int(at[0])} frames")
+            ax3.plot(at[merged], rec["checkpoint_s"][merged] * 1000, "x", color="tab:red", label="checkpoint + compaction")
+            twin = ax3.twinx()
+            twin.plot(at, rec["checkpoint_disk_bytes"] / 1e9, color="gray", lw=1)
+            twin.set_ylabel("map folder on disk (GB, grey)")
+            for load in json.loads(str(rec["loads"])):
+                ax3.annotate(f"load {load['load_s']:.1f} s", (load["images"], 0), textcoords="offset points",
+                             xytext=(0, 12), ha="center", fontsize=7, arrowprops={"arrowstyle": "-", "lw": 0.5})
     ax1.axhline(30, color="gray", ls="--", lw=0.8, label="30 ms target (median)")
     ax1.set_xlabel("map size (images)")
     ax1.set_ylabel("per-frame time (ms, wall)")
@@ -217,6 +298,10 @@ def plot(results: dict, recs: dict, path: Path) -> None:
     ax2.set_xlabel("map size (images)")
     ax2.set_ylabel("RSS (MB)")
     ax2.legend(fontsize=8)
+    ax3.set_xlabel("map size (images)")
+    ax3.set_ylabel("checkpoint time (ms)")
+    ax3.set_yscale("log")
+    ax3.legend(fontsize=8, loc="upper left")
     fig.suptitle(f"loopclosure scale: {results['descriptor']} + ORB 1000, synthetic 640x480, "
                  f"{results['machine']['cpus']} CPUs")
     fig.tight_layout()
@@ -240,8 +325,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scale.json")
     ap.add_argument("--render-only", action="store_true")
     ap.add_argument("--plot-only", action="store_true", help="redraw the PNG from --out and the cached records")
+    ap.add_argument("--checkpoint-every", type=int, default=100,
+                    help="the hierarchy's map is checkpointed every N frames (0: never), and loaded at each --frames size")
     ap.add_argument("--worker", nargs=4, metavar=("MODE", "FRAMES", "TOTAL", "OUT"), help=argparse.SUPPRESS)
+    ap.add_argument("--load-at", type=int, nargs="*", default=[], help=argparse.SUPPRESS)
+    ap.add_argument("--load-worker", nargs=2, metavar=("STORE", "OUT"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.load_worker:
+        load_worker(Path(args.load_worker[0]), Path(args.load_worker[1]))
+        return 0
     from loopclosure.config import Config
 
     index = args.index or Config().index.name
@@ -250,7 +342,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         mode, n, tot, out = args.worker
         run_mode(cache_path(args.cache, int(tot), args.seed), int(n), int(tot), args.seed, mode == "flat",
-                 args.descriptor, index, Path(out), args.overrides, args.config)
+                 args.descriptor, index, Path(out), args.overrides, args.config,
+                 0 if mode == "flat" else args.checkpoint_every, tuple(args.load_at))
         return 0
 
     load_before = os.getloadavg()
@@ -273,7 +366,8 @@ def main(argv: list[str] | None = None) -> int:
         out = args.cache / f"{mode}-{args.descriptor}-{index}{tag}-{n}-of-{total}.npz"
         cmd = [sys.executable, __file__, "--worker", mode, str(n), str(total), str(out), "--seed", str(args.seed),
                "--descriptor", args.descriptor, "--index", index, "--cache", str(args.cache),
-               *(f"--set={o}" for o in args.overrides), *(["--config", args.config] if args.config else [])]
+               *(f"--set={o}" for o in args.overrides), *(["--config", args.config] if args.config else []),
+               "--checkpoint-every", str(args.checkpoint_every), "--load-at", *map(str, args.frames)]
         reused = args.reuse and out.exists()
         if not reused:
             subprocess.run(cmd, check=True)

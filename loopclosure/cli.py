@@ -129,7 +129,8 @@ def run(
     fps: Optional[float] = typer.Option(None, min=0.001, help="frame rate of a folder source [default: from a "
                                         "times.txt beside the images, else unknown]"),
     strict: bool = typer.Option(False, help="stop at an unreadable image instead of skipping it"),
-    checkpoint_every: int = typer.Option(0, min=0, help="save the whole state to OUT/map.lcmap every N frames"),
+    checkpoint_every: int = typer.Option(
+        0, min=0, help="checkpoint the state into OUT/map.lcmap every N frames (each writes only what is new)"),
     resume: bool = typer.Option(False, "--resume", help="continue from OUT/map.lcmap after an interruption"),
     prior_map: Optional[Path] = typer.Option(None, "--map", help="start from a saved map: SOURCE is a new session"),
     save_map: bool = typer.Option(False, "--save-map", help="write OUT/map.lcmap at the end"),

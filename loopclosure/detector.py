@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import uuid
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Callable, Iterator, Sequence
@@ -15,10 +16,12 @@ from .config import Config
 from .consistency import LoopConsistency
 from .continuity import ThresholdCalibration, location_images
 from .errors import PluginError
+from .feature_store import FeatureStore
 from .io import to_gray, to_uint8
 from .locations import LocationMap
 from .recent import RECENT_SECONDS, RecentWindow
-from .types import Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LocalIndex, LoopClosure, Matcher
+from .types import (Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LocalIndex, LoopClosure, Matcher,
+                    RestorableIndex, ShrinkableIndex)
 from .verify import Verification, epipolar_threshold, prior_camera, verify_epipolar
 
 STAGES = ("descriptor", "features", "proposals", "search", "filter", "verification", "update")
@@ -133,9 +136,10 @@ class LoopDetector:
             LoopConsistency(weak, p.min_agreeing, p.consistency_radius, p.consistency_gap)
         self.active: int | None = None
         self.frame_ids: list[int] = []  # the caller's frame index of each mapped image
-        self.image_features: list[Features] = []
+        self.image_features = FeatureStore()  # each mapped image's local features (and its index's state)
         self.image_descriptors: list[np.ndarray] = []
         self.image_cameras: list[np.ndarray | None] = []  # each mapped image's intrinsics, None where unknown
+        self.map_id = uuid.uuid4().hex  # which map a checkpoint folder continues (persistence)
         self._next_index = 0
         self.session_start = 0  # first image of the current session; earlier sessions are never "recent"
 
@@ -394,14 +398,19 @@ class LoopDetector:
             m.link(target, m.image_location[loop_image])  # also when the loop's location was full
         image = len(self.frame_ids)
         m.add_image(target, image, g, feats.descriptors)
+        index = m.locations[target].index
         self.frame_ids.append(frame.index)
         self.recent.add(frame.timestamp)
-        self.image_features.append(feats)
+        self.image_features.append(feats, index.added_state() if isinstance(index, RestorableIndex) else None)
         self.image_descriptors.append(g)
         self.image_cameras.append(None if frame.camera is None else np.asarray(frame.camera, dtype=np.float64))
         if self.calibration is not None:
             self.calibration.observe(g)
         self.filter.add_pose()
+        if self.active is not None and self.active != target:
+            left = m.locations[self.active].index
+            if isinstance(left, ShrinkableIndex):  # the map moves on: the location it leaves rarely grows again
+                left.shrink()
         self.active = target
         return target, opened
 

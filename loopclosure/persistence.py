@@ -1,44 +1,68 @@
-"""Saving and loading the whole detector state in a versioned, atomically written map file.
+"""Saving and loading the whole detector state: checkpoints that append, maps that load without a rebuild.
 
-The file (``*.lcmap``) is an uncompressed NumPy ``.npz`` archive (a zip with a CRC per
-member) holding a JSON manifest and the arrays below. Format version 1:
+A map (``*.lcmap``) is a folder written by ``mapstore.MapStore`` (format version 2): immutable
+chunks of images, a small state file and a manifest renamed last, so that a checkpoint writes
+only the images since the previous one. A chunk holds, for its images [a, b):
 
-- ``manifest``: format name and version, the configuration, the plugins (kind, name,
-  distribution, version), the descriptor's dimension and metric, counts, the run's own
-  per-frame records (``records``, optional) and free ``extra`` data;
-- ``frame_ids`` (n,), ``image_location`` (n,), ``image_descriptors`` (n, dim),
-  ``feature_offsets`` (n+1,), ``feature_points`` (N, 2), ``feature_descriptors`` (N, bytes) uint8
-  for binary features or (N, dim) float32 for float ones;
-- ``location_descriptors`` (L, dim), ``location_sums`` (L, dim), ``links`` (E, 2);
-- ``belief`` (n,), ``scalars`` = [active or -1, next frame index, session start];
-- optional (absent from older maps): ``feature_scores`` (N,) where the features plugin gives
-  them, ``image_sizes`` (n, 2) width and height, ``image_cameras`` (n, 3, 3) each image's intrinsics (NaN
-  where the source gave none), ``image_timestamps`` (n,) seconds (NaN where unknown), and the
-  manifest's ``consistency``, the recent loop hypotheses as [frame, image, inliers, accepted].
+- ``frame_ids`` (n,), ``image_location`` (n,), ``image_descriptors`` (n, dim), ``image_sizes`` (n, 2)
+  width and height, ``image_cameras`` (n, 3, 3) intrinsics (NaN where the source gave none),
+  ``image_timestamps`` (n,) seconds (NaN where unknown);
+- the local features (``feature_store``): ``feature_offsets`` (n+1,) local, ``feature_points``
+  (N, 2), ``feature_descriptors`` (N, bytes) uint8 or (N, dim) float32, ``feature_scores`` (N,)
+  where the features plugin gives them;
+- ``index.<key>`` with ``index.<key>.offsets``: what each image's index derived from it
+  (``RestorableIndex.added_state``), so that loading rebuilds the location indexes without searching;
+- ``records.jsonl``: the run's per-frame records of those frames, where the run keeps them.
 
-The per-location binary indexes are derived data: loading rebuilds them by adding every
-image's descriptors again in the original order, which gives the same index bit for bit
-(the index is deterministic), whatever index plugin is configured.
+The state file holds ``location_descriptors`` (L, dim), ``location_sums`` (L, dim), ``links``
+(E, 2), ``belief`` (n,) and ``scalars`` = [active or -1, next frame index, session start]; the
+manifest the configuration, the plugins (kind, name, distribution, version), the descriptor's
+dimension and metric, counts, the recent loop hypotheses (``consistency``) and free ``extra`` data.
+
+Version 1 maps (one ``.npz`` file holding the same arrays, the records in its manifest) are
+still read; saving to such a path keeps the old file beside the new folder as ``NAME.v1``.
 """
 
 from __future__ import annotations
 
-import io
 import json
+import uuid
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from . import plugins
 from .config import Config, validate
 from .errors import InputError
-from .io import atomic_write_bytes
-from .types import Features
+from .feature_store import FeatureStore, Segment
+from .mapstore import FORMAT, VERSION, MapStore
+from .types import RestorableIndex
 
-FORMAT = "loopclosure-map"
-VERSION = 1
+V1_REQUIRED = {"frame_ids", "image_location", "image_descriptors", "feature_offsets", "feature_points",
+               "feature_descriptors", "location_descriptors", "location_sums", "links", "belief", "scalars"}
+
+
+@dataclass
+class StoredMap:
+    """What a map holds: its manifest, mutable state, image segments (in order) and run records."""
+
+    manifest: dict
+    state: dict[str, np.ndarray]
+    segments: list[Segment]
+    records: list[dict] | None
+
+
+@dataclass
+class Checkpoint:
+    """What one ``save_map`` wrote: the images and records it appended, and whether chunks were merged."""
+
+    images: int
+    records: int
+    rewritten: bool  # the whole map written anew (another map was there, or none)
+    compacted: bool
+    bytes_written: int  # the new chunk, the state and the manifest, and a compaction's merged chunk
 
 
 def _plugin_versions(names: dict[str, str]) -> dict[str, dict[str, str]]:
@@ -55,60 +79,110 @@ def _names(detector) -> dict[str, str]:
             "index": detector._index_spec.name, "matcher": detector.matcher.name}
 
 
-def save_map(detector, path: str | Path, records: list[dict] | None = None, extra: dict | None = None) -> None:
-    """Write the detector's state (and optionally the run's per-frame records) to ``path`` atomically."""
-    d = detector
-    n = len(d.frame_ids)
-    dim = int(d.descriptor.dim)
-    feats: list[Features] = d.image_features
-    offsets = np.zeros(n + 1, dtype=np.int64)
-    offsets[1:] = np.cumsum([len(f) for f in feats]) if n else []
-    nbytes = next((f.descriptors.shape[1] for f in feats if len(f)), 32)
+def _image_arrays(d, start: int, stop: int) -> dict[str, np.ndarray]:
+    """Everything images [start, stop) brought to the map (never changed afterwards)."""
+    n, dim = stop - start, int(d.descriptor.dim)
     dtype = np.float32 if d.features.descriptor_kind == "float" else np.uint8
-    scored = n > 0 and all(f.scores is not None for f in feats)
-    locs = d.map.locations
-    manifest = {
-        "format": FORMAT, "version": VERSION,
-        "config": json.loads(d.config.model_dump_json()),
-        "plugins": _plugin_versions(_names(d)),
-        "descriptor": {"dim": dim, "metric": d.descriptor.metric},
-        "images": n, "locations": len(locs),
-        "location_images": [list(map(int, loc.images)) for loc in locs],
-        "records": records, "extra": extra or {},
-        "consistency": [] if d.consistency is None else [
-            [h.frame, h.image, h.inliers, h.accepted] for h in d.consistency.recent],
+    cameras = d.image_cameras[start:stop]
+    return {
+        "frame_ids": np.asarray(d.frame_ids[start:stop], dtype=np.int64),
+        "image_location": np.asarray(d.map.image_location[start:stop], dtype=np.int64),
+        "image_descriptors": np.asarray(d.image_descriptors[start:stop], dtype=np.float64).reshape(n, dim),
+        "image_cameras": np.asarray([np.full((3, 3), np.nan) if k is None else k for k in cameras],
+                                    dtype=np.float64).reshape(n, 3, 3),
+        "image_timestamps": np.asarray(d.recent.stamps[start:stop], dtype=np.float64).reshape(n),
+        **d.image_features.arrays(start, stop, dtype),
     }
-    arrays: dict[str, Any] = {
-        "manifest": np.frombuffer(json.dumps(manifest).encode(), dtype=np.uint8),
-        "frame_ids": np.asarray(d.frame_ids, dtype=np.int64),
-        "image_location": np.asarray(d.map.image_location, dtype=np.int64),
-        "image_descriptors": np.asarray(d.image_descriptors, dtype=np.float64).reshape(n, dim),
-        "feature_offsets": offsets,
-        "feature_points": np.concatenate([f.points for f in feats]).astype(np.float32) if n else np.zeros((0, 2), np.float32),
-        "feature_descriptors": (np.concatenate([f.descriptors for f in feats]).astype(dtype) if n
-                                else np.zeros((0, nbytes), dtype)),
+
+
+def _state(d) -> dict[str, np.ndarray]:
+    locs = d.map.locations
+    dim = int(d.descriptor.dim)
+    return {
         "location_descriptors": np.asarray([loc.descriptor for loc in locs], dtype=np.float64).reshape(len(locs), dim),
         "location_sums": np.asarray([loc.descriptor_sum for loc in locs], dtype=np.float64).reshape(len(locs), dim),
         "links": np.asarray(sorted((a, b) for a, bs in d.map.links.items() for b in bs if a < b),
                             dtype=np.int64).reshape(-1, 2),
         "belief": d.filter.belief.astype(np.float64),
         "scalars": np.asarray([-1 if d.active is None else d.active, d._next_index, d.session_start], dtype=np.int64),
-        **({"feature_scores": np.concatenate([f.scores for f in feats]).astype(np.float32)} if scored else {}),
-        "image_sizes": np.asarray([f.size or (0, 0) for f in feats], dtype=np.int64).reshape(n, 2),
-        "image_cameras": np.asarray([np.full((3, 3), np.nan) if k is None else k for k in d.image_cameras],
-                                    dtype=np.float64).reshape(n, 3, 3),
-        "image_timestamps": np.asarray(d.recent.stamps, dtype=np.float64).reshape(n),
     }
-    buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
-    atomic_write_bytes(Path(path), buffer.getvalue())
 
 
-def read_map(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
-    """The manifest and arrays of a map file, or an ``InputError`` saying what is wrong (the file is not touched)."""
+def _manifest(d, records: list[dict] | None, extra: dict | None) -> dict:
+    n = len(d.frame_ids)
+    return {
+        "map_id": d.map_id,
+        "config": json.loads(d.config.model_dump_json()),
+        "plugins": _plugin_versions(_names(d)),
+        "descriptor": {"dim": int(d.descriptor.dim), "metric": d.descriptor.metric},
+        "images": n, "locations": len(d.map.locations),
+        "last_frame": d.frame_ids[-1] if n else None,
+        "records": None if records is None else len(records), "extra": extra or {},
+        "consistency": [] if d.consistency is None else [
+            [h.frame, h.image, h.inliers, h.accepted] for h in d.consistency.recent],
+    }
+
+
+def save_map(detector, path: str | Path, records: list[dict] | None = None, extra: dict | None = None) -> Checkpoint:
+    """Checkpoint the detector's state (and optionally the run's per-frame records) into the map folder ``path``.
+
+    Where ``path`` already holds an earlier checkpoint of this map, only the images and records
+    since then are written (a new chunk), with the small mutable state; otherwise the whole map.
+    Afterwards the detector reads the features of the images written from the folder's files.
+    """
+    d = detector
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such map file")
+    if path.is_file():  # a version-1 map file: kept beside the folder that replaces it
+        path.replace(path.with_name(path.name + ".v1"))
+    store = MapStore(path)
+    n = len(d.frame_ids)
+    m = store.manifest
+    continues = (m is not None and m.get("map_id") == d.map_id and m["images"] <= n
+                 and (m["images"] == 0 or m.get("last_frame") == d.frame_ids[m["images"] - 1])
+                 and (m.get("records") is None) == (records is None)
+                 and (records is None or m["records"] <= len(records)))
+    first = m["images"] if continues else 0
+    records_first = (m["records"] or 0) if continues else 0
+    new_records = list(records[records_first:]) if records else []
+    store.commit(_manifest(d, records, extra), _state(d), _image_arrays(d, first, n), (first, n), new_records,
+                 (records_first, records_first + len(new_records)), fresh=not continues)
+    compacted = store.compact()
+    known = {s.name: s for s in d.image_features.sealed}
+    d.image_features.seal([known.get(c.name) or Segment(c.first, store.chunk_arrays(c), c.name)
+                           for c in store.chunks])
+    return Checkpoint(n - first, len(new_records), not continues, compacted, store.bytes_written)
+
+
+def read_map(path: str | Path) -> StoredMap:
+    """Everything a map folder (or a version-1 map file) holds, or an ``InputError`` saying what is wrong
+    (nothing is changed)."""
+    path = Path(path)
+    if path.is_file():
+        return _read_v1(path)
+    if not path.is_dir():
+        raise InputError(f"{path}: no such map")
+    store = MapStore(path)
+    if store.manifest is None:
+        raise InputError(f"{path}: not a loopclosure map (no manifest.json)")
+    segments, records = [], ([] if store.manifest.get("records") is not None else None)
+    expected = 0
+    for chunk in store.chunks:
+        if chunk.first != expected:
+            raise InputError(f"{path}: map chunks do not follow each other at image {expected}")
+        arrays = store.chunk_arrays(chunk)
+        if len(arrays.get("frame_ids", ())) != chunk.images:
+            raise InputError(f"{path / chunk.name}: holds {len(arrays.get('frame_ids', ()))} images, "
+                             f"the manifest says {chunk.images}")
+        segments.append(Segment(chunk.first, arrays, chunk.name))
+        if records is not None:
+            records += store.chunk_records(chunk)
+        expected = chunk.end
+    if expected != store.manifest["images"]:
+        raise InputError(f"{path}: chunks hold {expected} images, the manifest says {store.manifest['images']}")
+    return StoredMap(store.manifest, store.state(), segments, records)
+
+
+def _read_v1(path: Path) -> StoredMap:
     try:
         with np.load(path, allow_pickle=False) as archive:
             arrays = {name: archive[name] for name in archive.files}
@@ -122,14 +196,17 @@ def read_map(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
         raise InputError(f"{path}: corrupted map manifest") from None
     if manifest.get("format") != FORMAT:
         raise InputError(f"{path}: not a loopclosure map (format {manifest.get('format')!r})")
-    if manifest.get("version") != VERSION:
+    if manifest.get("version") != 1:
         raise InputError(f"{path}: map format version {manifest.get('version')} is not supported "
-                         f"(this loopclosure reads version {VERSION})")
-    missing = {"frame_ids", "image_location", "image_descriptors", "feature_offsets", "feature_points",
-               "feature_descriptors", "location_descriptors", "location_sums", "links", "belief", "scalars"} - set(arrays)
+                         f"(this loopclosure reads versions 1 and {VERSION})")
+    missing = V1_REQUIRED - set(arrays)
     if missing:
         raise InputError(f"{path}: map is missing {', '.join(sorted(missing))}")
-    return manifest, arrays
+    n = len(arrays["frame_ids"])
+    arrays.setdefault("image_sizes", np.zeros((n, 2), np.int64))
+    arrays.setdefault("image_cameras", np.full((n, 3, 3), np.nan))
+    arrays.setdefault("image_timestamps", np.full(n, np.nan))
+    return StoredMap(manifest, arrays, [Segment(0, arrays)] if n else [], manifest.get("records"))
 
 
 def check_compatible(manifest: dict, config: Config, path: Path | str) -> None:
@@ -146,44 +223,63 @@ def check_compatible(manifest: dict, config: Config, path: Path | str) -> None:
 
 
 def load_map(path: str | Path, config: Config | None = None, **detector_options):
-    """A ``LoopDetector`` restored from a map file, with the map's configuration unless one is given.
+    """A ``LoopDetector`` restored from a map, with the map's configuration unless one is given.
 
-    Returns ``(detector, manifest)``; the manifest carries the run's records and extras.
+    Returns ``(detector, manifest)``; the manifest carries the run's records (``records``) and extras.
     """
     from .detector import LoopDetector
 
-    manifest, a = read_map(path)
+    stored = read_map(path)
+    manifest = stored.manifest
     config = config or validate(manifest["config"], str(path))
     check_compatible(manifest, config, path)
     det = LoopDetector(config, **detector_options)
     if (det.descriptor.dim, det.descriptor.metric) != (manifest["descriptor"]["dim"], manifest["descriptor"]["metric"]):
         raise InputError(f"{path}: map descriptors are {manifest['descriptor']}, the plugin gives "
                          f"dim {det.descriptor.dim} metric {det.descriptor.metric}")
-    _restore(det, manifest, a)
-    return det, manifest
+    _restore(det, stored)
+    return det, {**manifest, "records": stored.records}
 
 
-def _restore(det, manifest: dict, a: dict[str, np.ndarray]) -> None:
-    m = det.map
-    for loc_id, images in enumerate(manifest["location_images"]):
-        m.open_location(a["location_descriptors"][loc_id])
-        m.locations[loc_id].images = []
-    offsets = a["feature_offsets"]
-    image_location = a["image_location"].tolist()
-    for image, loc_id in enumerate(image_location):
-        part = slice(offsets[image], offsets[image + 1])
-        size = tuple(int(v) for v in a["image_sizes"][image]) if "image_sizes" in a else None
-        feats = Features(a["feature_points"][part].copy(), a["feature_descriptors"][part].copy(),
-                         a["feature_scores"][part].copy() if "feature_scores" in a else None,
-                         size if size and size[0] > 0 else None)
-        loc = m.locations[loc_id]
-        loc.images.append(image)
-        loc.index.add(image, feats.descriptors)  # rebuilds the derived index, in the original order
-        m.image_location.append(loc_id)
-        if m.images is not None:
-            m.images.append(a["image_descriptors"][image], loc_id)
-        det.image_features.append(feats)
-        det.image_descriptors.append(a["image_descriptors"][image].copy())
+def _same_index(manifest: dict, det) -> bool:
+    """Whether the map's stored index states were made by the index the detector builds."""
+    saved = manifest["config"].get("index", {})
+    return (manifest.get("plugins", {}).get("index", {}).get("name") == det._index_spec.name
+            and saved.get("options", {}) == det.config.index.options)
+
+
+def _restore(det, stored: StoredMap) -> None:
+    m, a, manifest = det.map, stored.state, stored.manifest
+    for descriptor in a["location_descriptors"]:
+        m.open_location(descriptor)
+    restorable = _same_index(manifest, det)
+    cameras, stamps = [], []
+    for segment in stored.segments:
+        s = segment.arrays
+        for local, loc_id in enumerate(s["image_location"].tolist()):
+            image = segment.first + local
+            feats = segment.features(local)
+            loc = m.locations[loc_id]
+            loc.images.append(image)
+            state = segment.index_state(local) if restorable else None
+            if state is not None and isinstance(loc.index, RestorableIndex):
+                loc.index.add_restored(image, feats.descriptors, state)  # no search: the words it made then
+            else:
+                loc.index.add(image, feats.descriptors)  # rebuilt in the original order: the same index
+            m.image_location.append(loc_id)
+            g = np.array(s["image_descriptors"][local])
+            if m.images is not None:
+                m.images.append(g, loc_id)
+            det.image_descriptors.append(g)
+        cameras += [None if np.isnan(k).any() else np.array(k) for k in s["image_cameras"]]
+        stamps += np.asarray(s["image_timestamps"], dtype=np.float64).tolist()
+        det.frame_ids += np.asarray(s["frame_ids"]).tolist()
+    det.image_features = FeatureStore(sealed=[seg for seg in stored.segments if seg.name])
+    if not det.image_features.sealed:  # a version-1 file: its arrays are in memory, held as the tail
+        det.image_features = FeatureStore()
+        for segment in stored.segments:
+            for local in range(segment.n):
+                det.image_features.append(segment.features(local), segment.index_state(local))
     for loc_id, loc in enumerate(m.locations):
         loc.descriptor = a["location_descriptors"][loc_id].copy()
         loc.descriptor_sum = a["location_sums"][loc_id].copy()
@@ -193,17 +289,14 @@ def _restore(det, manifest: dict, a: dict[str, np.ndarray]) -> None:
     if det.calibration is not None:  # replayed: the first mapped images are what it measured
         for g in det.image_descriptors[:det.calibration.frames]:
             det.calibration.observe(g)
-    cameras = a.get("image_cameras")
-    det.image_cameras = [None] * len(image_location) if cameras is None else [
-        None if np.isnan(k).any() else k.copy() for k in cameras]
+    det.image_cameras = cameras
     if det.consistency is not None:
         for frame, image, inliers, accepted in manifest.get("consistency") or []:
             det.consistency.record(frame, image, inliers, bool(accepted))
-    det.frame_ids = a["frame_ids"].tolist()
+    det.map_id = manifest.get("map_id") or det.map_id
     det.filter.belief = a["belief"].copy()
     active, next_index, session_start = a["scalars"].tolist()
     det.active = None if active < 0 else active
     det._next_index = next_index
     det.session_start = session_start
-    stamps = a.get("image_timestamps")  # the recent window in seconds needs them
-    det.recent.restore(stamps.tolist() if stamps is not None else [float("nan")] * len(det.frame_ids), session_start)
+    det.recent.restore(stamps, session_start)  # the recent window in seconds needs them

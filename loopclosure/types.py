@@ -136,6 +136,28 @@ class LocalIndex(Protocol):
         ...
 
 
+@runtime_checkable
+class RestorableIndex(LocalIndex, Protocol):
+    """An index that says what each ``add`` derived, so that a loaded map rebuilds it without searching."""
+
+    def added_state(self) -> dict[str, np.ndarray]:
+        """Return what the last ``add`` derived from its descriptors (1-D arrays, stored with the image)."""
+        ...
+
+    def add_restored(self, image: int, descriptors: np.ndarray, state: dict[str, np.ndarray]) -> None:
+        """Add one image exactly as ``add`` did, from its descriptors and the state ``added_state`` gave then."""
+        ...
+
+
+@runtime_checkable
+class ShrinkableIndex(LocalIndex, Protocol):
+    """An index that can give back the spare capacity its growing arrays keep."""
+
+    def shrink(self) -> None:
+        """Release spare capacity (the detector calls it when the map leaves the location; it may grow again)."""
+        ...
+
+
 BinaryIndex = LocalIndex  # the name of the contract when every index was binary
 
 

@@ -194,3 +194,34 @@ def test_threads_option_sets_faiss_threads():
             plugins.create("index", "obindex-ivf", threads=0)
     finally:
         faiss.omp_set_num_threads(before)
+
+
+@pytest.mark.parametrize("name", ["obindex-ivf", "obindex"])
+def test_shrinking_keeps_every_search_and_later_add(name):
+    images, rng = sequence(5, images=10)
+    grown, shrunk = build(name, images[:8]), build(name, images[:8])
+    shrunk.shrink()
+    assert shrunk._postings.nbytes < grown._postings.nbytes
+    queries = [flip_bits(rng, images[k], 5) for k in (1, 6, 9)]
+    assert [shrunk.search(q, 0.8) for q in queries] == [grown.search(q, 0.8) for q in queries]
+    for i in (8, 9):  # a shrunk location that grows again
+        grown.add(i, images[i])
+        shrunk.add(i, images[i])
+    assert [shrunk.search(q, 0.8) for q in queries] == [grown.search(q, 0.8) for q in queries]
+
+
+@pytest.mark.parametrize("name", ["obindex-ivf", "obindex"])
+def test_an_index_restored_from_its_added_states_equals_the_one_that_searched(name):
+    images, rng = sequence(6, images=10)
+    original = plugins.create("index", name)
+    states = []
+    for i, d in enumerate(images):
+        original.add(i, d)
+        states.append({k: v.copy() for k, v in original.added_state().items()})
+    restored = plugins.create("index", name)
+    for i, (d, state) in enumerate(zip(images, states)):
+        restored.add_restored(i, d, state)
+    queries = [flip_bits(rng, images[k], 5) for k in (0, 4, 9)]
+    assert [restored.search(q, 0.8) for q in queries] == [original.search(q, 0.8) for q in queries]
+    with pytest.raises(ValueError, match="does not fit"):
+        restored.add_restored(10, images[0][:10], states[3])

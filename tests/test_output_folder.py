@@ -102,7 +102,7 @@ def test_every_file_of_run_eval_sim_and_sweep_is_0644_under_umask_022(images, tm
         assert proc.returncode == 0, (args[0], proc.stderr)
     modes = {**{f"run/{k}": v for k, v in _modes(run_dir).items()}, **{f"sim/{k}": v for k, v in _modes(sim_dir).items()},
              **{f"sweep/{k}": v for k, v in _modes(sweep_dir).items()}}
-    for name in ("run/summary.json", "run/loops.txt", "run/eval.json", "run/map.lcmap", "sim/world.json",
+    for name in ("run/summary.json", "run/loops.txt", "run/eval.json", "run/map.lcmap/manifest.json", "sim/world.json",
                  "sim/sequences/00/calib.txt", "sim/sequences/00/image_0/000000.png", "sweep/index.html"):
         assert name in modes, name
     assert any(k.startswith("sweep/") and k.endswith(".png") for k in modes)

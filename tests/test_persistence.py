@@ -46,29 +46,101 @@ def test_save_load_continue_equals_an_uninterrupted_run(sequence, tmp_path, pres
     assert outcomes(head + tail) == expected
 
 
-def test_writes_are_atomic_and_a_failed_write_keeps_the_old_map(sequence, tmp_path, monkeypatch):
+def _state_of(det):
+    return (len(det), det.frame_ids, det.map.image_location, det.map.links, det.active, det.filter.belief.tolist())
+
+
+def test_a_checkpoint_appends_only_what_came_since_and_loads_the_same(sequence, tmp_path):
+    det = LoopDetector(config())
+    path = tmp_path / "m.lcmap"
+    written = []
+    for k, img in enumerate(sequence[:20]):
+        det.process(img)
+        if (k + 1) % 5 == 0:
+            written.append(save_map(det, path).images)
+    assert written == [5, 5, 5, 5]  # each checkpoint wrote its own five images, never the earlier ones
+    assert not det.image_features.tail  # what was written is read back from the folder's files
+    restored, manifest = load_map(path)
+    assert manifest["images"] == 20 and _state_of(restored) == _state_of(det)
+    for i in range(20):
+        a, b = restored.image_features[i], det.image_features[i]
+        assert np.array_equal(a.descriptors, b.descriptors) and np.array_equal(a.points, b.points)
+
+
+def test_a_loaded_map_continues_in_its_folder_and_equals_an_uninterrupted_run(sequence, tmp_path):
+    whole = LoopDetector(config("large-scale"))
+    expected = outcomes([whole.process(img) for img in sequence])
+    path = tmp_path / "m.lcmap"
+    det = LoopDetector(config("large-scale"))
+    got = []
+    for start, stop in ((0, 7), (7, 15), (15, len(sequence))):
+        if start:
+            det, _ = load_map(path)
+        got += [det.process(img) for img in sequence[start:stop]]
+        assert save_map(det, path).images == stop - start
+    assert outcomes(got) == expected
+
+
+def test_many_checkpoints_are_compacted_into_few_chunks(sequence, tmp_path):
+    det = LoopDetector(config())
+    path = tmp_path / "m.lcmap"
+    compacted = False
+    for img in sequence:
+        det.process(img)
+        compacted |= save_map(det, path).compacted
+    chunks = json.loads((path / "manifest.json").read_text())["chunks"]
+    assert compacted and len(chunks) < len(sequence) // 2
+    assert [c["images"][0] for c in chunks] == [0] + [c["images"][1] for c in chunks[:-1]]
+    assert sorted(p.name for p in path.iterdir() if p.name.startswith("chunk-")) == sorted(c["name"] for c in chunks)
+    restored, _ = load_map(path)
+    assert _state_of(restored) == _state_of(det)
+
+
+def test_a_crash_at_any_write_leaves_the_last_complete_checkpoint(sequence, tmp_path, monkeypatch):
+    """Fail the k-th file operation of a checkpoint for every k: the map loads as the previous checkpoint,
+    and the next checkpoint succeeds and leaves no stray file."""
+    import loopclosure.mapstore as mapstore
+
     det = LoopDetector(config())
     for img in sequence[:5]:
         det.process(img)
     path = tmp_path / "m.lcmap"
     save_map(det, path)
-    before = path.read_bytes()
+    before = _state_of(load_map(path)[0])
     det.process(sequence[5])
+    real_replace = os.replace
+    for k in range(100):
+        calls = [0]
 
-    def crash(*args, **kwargs):
-        raise OSError("disk full")
+        def failing_replace(src, dst, k=k):
+            calls[0] += 1
+            if calls[0] > k:
+                raise OSError("disk full")
+            return real_replace(src, dst)
 
-    monkeypatch.setattr(os, "fsync", crash)
-    with pytest.raises(OSError):
-        save_map(det, path)
-    assert path.read_bytes() == before
-    assert [p.name for p in tmp_path.iterdir()] == ["m.lcmap"]  # no temporary file left behind
+        monkeypatch.setattr(mapstore.os, "replace", failing_replace)
+        try:
+            save_map(det, path)
+        except OSError:
+            monkeypatch.setattr(mapstore.os, "replace", real_replace)
+            assert _state_of(load_map(path)[0]) in (before, _state_of(det)), k
+            continue
+        monkeypatch.setattr(mapstore.os, "replace", real_replace)
+        break
+    assert k >= 3  # the chunk, the state and the manifest were each interrupted at least once
+    det.process(sequence[6])
+    save_map(det, path)
+    assert _state_of(load_map(path)[0]) == _state_of(det)
+    manifest = json.loads((path / "manifest.json").read_text())
+    names = {p.name for p in path.iterdir()}
+    assert names == {"manifest.json", manifest["state"], *(c["name"] for c in manifest["chunks"])}
 
 
 @pytest.mark.parametrize("damage, message", [
-    (lambda b: b[: len(b) // 2], "truncated or corrupted"),
-    (lambda b: b"\x00" * len(b), "truncated or corrupted"),
-    (lambda b: b"", "truncated or corrupted"),
+    (lambda p: (p / "manifest.json").write_text("{not json"), "corrupted map manifest"),
+    (lambda p: next(p.glob("chunk-*/feature_descriptors.npy")).write_bytes(b"\x93NUMPY"), "unreadable map chunk"),
+    (lambda p: [f.unlink() for f in next(p.glob("chunk-*")).iterdir()], "map chunk missing"),
+    (lambda p: next(p.glob("state-*")).write_bytes(b""), "unreadable map state"),
 ])
 def test_damaged_map_is_a_clear_error_and_left_untouched(sequence, tmp_path, damage, message):
     det = LoopDetector(config())
@@ -76,21 +148,17 @@ def test_damaged_map_is_a_clear_error_and_left_untouched(sequence, tmp_path, dam
         det.process(img)
     path = tmp_path / "m.lcmap"
     save_map(det, path)
-    path.write_bytes(damage(path.read_bytes()))
-    damaged = path.read_bytes()
+    damage(path)
+    snapshot = {p: p.read_bytes() for p in path.rglob("*") if p.is_file()}
     with pytest.raises(InputError, match=message):
         load_map(path)
-    assert path.read_bytes() == damaged
+    assert {p: p.read_bytes() for p in path.rglob("*") if p.is_file()} == snapshot
 
 
 def _rewrite_manifest(path, change):
-    with np.load(path) as archive:
-        arrays = {k: archive[k] for k in archive.files}
-    manifest = json.loads(arrays["manifest"].tobytes())
+    manifest = json.loads((path / "manifest.json").read_text())
     change(manifest)
-    arrays["manifest"] = np.frombuffer(json.dumps(manifest).encode(), np.uint8)
-    with open(path, "wb") as fh:
-        np.savez(fh, **arrays)
+    (path / "manifest.json").write_text(json.dumps(manifest))
 
 
 def test_other_format_version_and_other_plugins_are_refused(sequence, tmp_path):
@@ -101,13 +169,40 @@ def test_other_format_version_and_other_plugins_are_refused(sequence, tmp_path):
     _rewrite_manifest(path, lambda m: m.update(version=99))
     with pytest.raises(InputError, match="version 99 is not supported"):
         read_map(path)
-    save_map(det, path)
+    _rewrite_manifest(path, lambda m: m.update(version=2))
     with pytest.raises(InputError, match="built with features plugin 'orb'"):
         load_map(path, load_config(None, ["features.name=fast-teblid"]))
     _rewrite_manifest(path, lambda m: m["plugins"]["descriptor"].update(version="0.0.1"))
     with pytest.raises(InputError, match="descriptor plugin 'phog' 0.0.1"):
         load_map(path)
-    assert zipfile.is_zipfile(path)
+
+
+def _write_version_1(stored, path):
+    """A version-1 map file (one .npz with the manifest inside) holding what ``stored`` holds."""
+    arrays = {**stored.state}
+    for name in stored.segments[0].arrays:
+        arrays[name] = np.concatenate([s.arrays[name] for s in stored.segments])
+    arrays = {k: v for k, v in arrays.items() if not k.startswith("index.")}
+    manifest = {**stored.manifest, "version": 1, "records": stored.records}
+    arrays["manifest"] = np.frombuffer(json.dumps(manifest).encode(), np.uint8)
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def test_a_version_1_map_file_is_read_and_saving_keeps_it_beside(sequence, tmp_path):
+    whole = LoopDetector(config())
+    expected = outcomes([whole.process(img) for img in sequence])
+    det = LoopDetector(config())
+    head = [det.process(img) for img in sequence[:12]]
+    save_map(det, tmp_path / "new.lcmap")
+    old = tmp_path / "old.lcmap"
+    _write_version_1(read_map(tmp_path / "new.lcmap"), old)
+    restored, manifest = load_map(old)
+    assert manifest["images"] == 12 and _state_of(restored) == _state_of(det)
+    assert outcomes(head + [restored.process(img) for img in sequence[12:]]) == expected
+    save_map(restored, old)
+    assert old.is_dir() and zipfile.is_zipfile(tmp_path / "old.lcmap.v1")
+    assert _state_of(load_map(old)[0]) == _state_of(restored)
 
 
 def test_a_second_session_closes_loops_with_the_first(tmp_path):
@@ -128,37 +223,61 @@ def test_a_second_session_closes_loops_with_the_first(tmp_path):
 KILL_SCRIPT = """
 import sys
 from loopclosure.cli import main
-sys.argv = ["loopclosure", "run", sys.argv[1], "--out", sys.argv[2], "--checkpoint-every", "3", "--resume"]
+sys.argv = ["loopclosure", "run", sys.argv[1], "--out", sys.argv[2], "--checkpoint-every", sys.argv[3], "--resume"]
 main()
 """
+
+
+def _killed_and_resumed(source: str, out, every: int, rng, tries: int = 4, delay: float = 0.2) -> int:
+    """Run `loopclosure run --resume` on ``source`` and SIGKILL it at a random moment after each of
+    ``tries`` checkpoints lands (during frames, or during the next checkpoint); then let it finish.
+    Returns how many runs were killed."""
+    manifest = out / "map.lcmap" / "manifest.json"
+    kills = 0
+    for _ in range(tries):
+        before = manifest.stat().st_mtime_ns if manifest.exists() else 0
+        proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, source, str(out), str(every)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.monotonic() + 300
+        while proc.poll() is None and time.monotonic() < deadline:
+            if manifest.exists() and manifest.stat().st_mtime_ns != before:
+                break
+            time.sleep(0.005)
+        time.sleep(float(rng.uniform(0.0, delay)))
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+            kills += 1
+        proc.wait()
+    subprocess.run([sys.executable, "-c", KILL_SCRIPT, source, str(out), str(every)], check=True, timeout=900)
+    return kills
 
 
 @pytest.mark.slow
 def test_sigkill_and_resume_gives_the_uninterrupted_outputs(rtabmap_samples, tmp_path):
     """Kill `loopclosure run` with SIGKILL at several points on real images, resume, compare outputs."""
-    samples = rtabmap_samples / "samples"
+    samples = str(rtabmap_samples / "samples")
     reference = tmp_path / "reference"
-    subprocess.run([sys.executable, "-c", KILL_SCRIPT, str(samples), str(reference)], check=True, timeout=600)
+    subprocess.run([sys.executable, "-c", KILL_SCRIPT, samples, str(reference), "3"], check=True, timeout=600)
     out = tmp_path / "killed"
-    rng = np.random.default_rng(7)
-    kills = 0
-    checkpoint = out / "map.lcmap"
-    for _ in range(4):
-        # kill at a random moment after the next checkpoint lands: during frames, during a save
-        before = checkpoint.stat().st_mtime_ns if checkpoint.exists() else 0
-        proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(samples), str(out)],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 120
-        while proc.poll() is None and time.monotonic() < deadline:
-            if checkpoint.exists() and checkpoint.stat().st_mtime_ns != before:
-                break
-            time.sleep(0.005)
-        time.sleep(float(rng.uniform(0.0, 0.2)))
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGKILL)
-            kills += 1
-        proc.wait()
-    subprocess.run([sys.executable, "-c", KILL_SCRIPT, str(samples), str(out)], check=True, timeout=600)
-    assert kills >= 1
+    assert _killed_and_resumed(samples, out, 3, np.random.default_rng(7)) >= 1
     for name in ("loops.txt", "img2loc.txt"):
         assert (out / name).read_text() == (reference / name).read_text(), name
+
+
+@pytest.mark.slow
+def test_sigkill_at_thousands_of_frames_resumes_to_the_uninterrupted_outputs(tmp_path):
+    """The same on a 2,000-frame drive checkpointed every 100 frames: kills land in frames, in
+    checkpoints and in compactions (every eight checkpoints)."""
+    source = "sim:memory?frames=2000&seed=5&width=320&height=240"
+    reference = tmp_path / "reference"
+    subprocess.run([sys.executable, "-c", KILL_SCRIPT, source, str(reference), "100"], check=True, timeout=900)
+    out = tmp_path / "killed"
+    assert _killed_and_resumed(source, out, 100, np.random.default_rng(11), tries=5, delay=1.5) >= 3
+    for name in ("loops.txt", "img2loc.txt", "frames.jsonl"):
+        got, want = (out / name).read_text(), (reference / name).read_text()
+        if name == "frames.jsonl":  # per-frame timings differ between runs
+            got, want = ([{k: v for k, v in json.loads(line).items() if k != "timings_ms"}
+                          for line in text.splitlines()] for text in (got, want))
+        assert got == want, name
+    manifest = json.loads((out / "map.lcmap" / "manifest.json").read_text())
+    assert manifest["images"] == 2000 and len(manifest["chunks"]) < 20

@@ -34,6 +34,7 @@ class InvertedBinaryIndex:
         self._words = None  # faiss.IndexBinaryFlat, built on the first add (descriptor size known then)
         self._images: list[int] = []
         self._postings = Postings()
+        self._added: dict[str, np.ndarray] = {}
 
     def __len__(self) -> int:
         return len(self._images)
@@ -60,12 +61,40 @@ class InvertedBinaryIndex:
             close = dist[:, 0] <= self.merge_distance
             word_ids[close] = nearest[close, 0]
         fresh = word_ids < 0
+        word_ids[fresh] = np.arange(self._words.ntotal, self._words.ntotal + int(fresh.sum()))
+        self._add_words(word_ids, descriptors)
+
+    def _add_words(self, word_ids: np.ndarray, descriptors: np.ndarray) -> None:
+        """The next image holds ``word_ids``; those from ``ntotal`` on are new, with codes from ``descriptors``."""
+        fresh = word_ids >= self._words.ntotal
         if fresh.any():
-            start = self._words.ntotal
-            self._words.add(descriptors[fresh])
-            word_ids[fresh] = np.arange(start, start + int(fresh.sum()))
+            self._words.add(np.ascontiguousarray(descriptors[fresh]))
             self._postings.new_words(int(fresh.sum()))
         self._postings.add_image(word_ids)
+        self._added = {"words": word_ids.astype(np.int32)}
+
+    def shrink(self) -> None:
+        """Drop the postings' spare capacity (the flat word array is faiss's own)."""
+        self._postings.shrink()
+
+    def added_state(self) -> dict[str, np.ndarray]:
+        """The word of each descriptor of the last image added."""
+        return self._added
+
+    def add_restored(self, image: int, descriptors: np.ndarray, state: dict[str, np.ndarray]) -> None:
+        """Add an image from its stored words: no search (a map's load)."""
+        import faiss
+
+        descriptors = np.ascontiguousarray(descriptors, dtype=np.uint8)
+        if self._words is None:
+            self._words = faiss.IndexBinaryFlat(descriptors.shape[1] * 8)
+        word_ids = np.asarray(state["words"], dtype=np.int64)
+        new = word_ids[word_ids >= self._words.ntotal]
+        if word_ids.shape != (descriptors.shape[0],) or not np.array_equal(
+                new, np.arange(self._words.ntotal, self._words.ntotal + new.size)):
+            raise ValueError("stored index state does not fit the image's descriptors")
+        self._images.append(image)
+        self._add_words(word_ids, descriptors)
 
     def search(self, descriptors: np.ndarray, ratio: float) -> dict[int, float]:
         if self._words is None or self._words.ntotal == 0 or descriptors.shape[0] == 0:

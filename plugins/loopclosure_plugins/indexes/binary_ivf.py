@@ -89,6 +89,15 @@ def shared_quantizer(name: str, load=None) -> SharedQuantizer:
         return _QUANTIZERS[name]
 
 
+def faiss_ivf(quantizer: SharedQuantizer):
+    """An empty faiss binary IVF over the shared centroids (not owned: ``quantizer`` keeps them alive)."""
+    import faiss
+
+    words = faiss.IndexBinaryIVF(quantizer.index, quantizer.code_size * 8, quantizer.nlist)
+    words.own_fields = False
+    return words
+
+
 class IVFBinaryIndex:
     """Merged binary words in inverted lists over shared coarse centroids, with postings and TF-IDF votes."""
 
@@ -110,6 +119,8 @@ class IVFBinaryIndex:
         self._images: list[int] = []
         self._postings = Postings()
         self._token = next(_TOKENS)  # this index's key in the quantizer's searches
+        self._added: dict[str, np.ndarray] = {}
+        self._shrunk_at = 0  # words when last shrunk
 
     def __len__(self) -> int:
         return len(self._images)
@@ -145,14 +156,8 @@ class IVFBinaryIndex:
         return dist, nearest
 
     def add(self, image: int, descriptors: np.ndarray) -> None:
-        import faiss
-
         descriptors = self._checked(descriptors)
-        if self._words is None:
-            self._words = faiss.IndexBinaryIVF(self.quantizer.index, self.quantizer.code_size * 8,
-                                               self.quantizer.nlist)
-            self._words.own_fields = False  # the quantizer is shared; self.quantizer keeps it alive
-            self._words.nprobe = self.nprobe
+        self._new_words()
         self._images.append(image)
         centroid_dist, lists = self.quantizer.assign(descriptors, self.nprobe)  # other descriptors: searches emptied
         word_ids = np.full(descriptors.shape[0], -1, dtype=np.int64)
@@ -161,16 +166,68 @@ class IVFBinaryIndex:
             close = (nearest[:, 0] >= 0) & (dist[:, 0] <= self.merge_distance)
             word_ids[close] = nearest[close, 0]
         fresh = word_ids < 0
-        if fresh.any():
-            start = self._words.ntotal
-            ids = np.arange(start, start + int(fresh.sum()), dtype=np.int64)
+        word_ids[fresh] = np.arange(self._words.ntotal, self._words.ntotal + int(fresh.sum()))
+        # each new word goes to its nearest centroid's list, from the assignment already made
+        self._add_words(word_ids, descriptors, lists[fresh, 0])
+
+    def _new_words(self) -> None:
+        if self._words is None:
+            self._words = faiss_ivf(self.quantizer)
+            self._words.nprobe = self.nprobe
+
+    def _add_words(self, word_ids: np.ndarray, descriptors: np.ndarray, fresh_lists: np.ndarray) -> None:
+        """The next image holds ``word_ids``; those from ``ntotal`` on are new, with codes from
+        ``descriptors`` placed in ``fresh_lists``."""
+        import faiss
+
+        fresh = word_ids >= self._words.ntotal
+        ids = np.ascontiguousarray(word_ids[fresh], dtype=np.int64)
+        if ids.size:
             codes = np.ascontiguousarray(descriptors[fresh])
-            # each new word goes to its nearest centroid's list, from the assignment already made
-            nearest_list = np.ascontiguousarray(lists[fresh, 0])
-            self._words.add_core(ids.size, faiss.swig_ptr(codes), faiss.swig_ptr(ids), faiss.swig_ptr(nearest_list))
-            word_ids[fresh] = ids
+            lists = np.ascontiguousarray(fresh_lists, dtype=np.int64)
+            self._words.add_core(ids.size, faiss.swig_ptr(codes), faiss.swig_ptr(ids), faiss.swig_ptr(lists))
             self._postings.new_words(ids.size)
         self._postings.add_image(word_ids)
+        self._added = {"words": word_ids.astype(np.int32), "lists": np.asarray(fresh_lists, dtype=np.int16)}
+
+    def shrink(self) -> None:
+        """Rewrite every list at its exact size and drop the postings' spare capacity.
+
+        faiss grows each list's vectors by doubling, so a location's lists hold about half again
+        what they use (61 bytes per word instead of 40, measured); a location the map has left
+        rarely grows again, and a list copied once is exactly its size. The lists' order, and so
+        every search, is unchanged.
+        """
+        if self._words is None or self._shrunk_at == self._words.ntotal:
+            return
+        import faiss
+
+        old = faiss.downcast_InvertedLists(self._words.invlists)
+        packed = faiss.ArrayInvertedLists(old.nlist, old.code_size)
+        for list_no in range(old.nlist):
+            size = old.list_size(list_no)
+            if size:
+                packed.add_entries(list_no, size, old.get_ids(list_no), old.get_codes(list_no))
+        self._words.replace_invlists(packed, True)
+        packed.this.disown()  # the index owns the packed lists now
+        self._postings.shrink()
+        self._shrunk_at = self._words.ntotal
+
+    def added_state(self) -> dict[str, np.ndarray]:
+        """The word of each descriptor of the last image added and the list of each new word."""
+        return self._added
+
+    def add_restored(self, image: int, descriptors: np.ndarray, state: dict[str, np.ndarray]) -> None:
+        """Add an image from its stored words and lists: no quantisation, no search (a map's load)."""
+        descriptors = self._checked(descriptors)
+        self._new_words()
+        word_ids = np.asarray(state["words"], dtype=np.int64)
+        fresh = int((word_ids >= self._words.ntotal).sum())
+        if word_ids.shape != (descriptors.shape[0],) or fresh != len(state["lists"]) or not np.array_equal(
+                word_ids[word_ids >= self._words.ntotal], np.arange(self._words.ntotal, self._words.ntotal + fresh)):
+            raise ValueError("stored index state does not fit the image's descriptors")
+        self._images.append(image)
+        self._add_words(word_ids, descriptors, state["lists"])
 
     def search(self, descriptors: np.ndarray, ratio: float) -> dict[int, float]:
         if self._words is None or self._words.ntotal == 0 or descriptors.shape[0] == 0:

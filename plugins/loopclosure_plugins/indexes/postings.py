@@ -29,6 +29,11 @@ class Growable:
         self.data[self.size:need] = values
         self.size = need
 
+    def shrink(self) -> None:
+        """Drop the spare capacity (the next extend grows it again)."""
+        if self.data.size > self.size:
+            self.data = self.data[: self.size].copy()
+
     @property
     def view(self) -> np.ndarray:
         return self.data[: self.size]
@@ -69,6 +74,10 @@ class Postings:
         self.pair_next.extend(self.head.data[unique])
         self.head.data[unique] = pairs
         self.df.data[unique] += 1
+
+    def shrink(self) -> None:
+        for array in (self.df, self.head, self.pair_image, self.pair_next):
+            array.shrink()
 
     def score(self, voted_words: np.ndarray) -> np.ndarray:
         """Score per local image: sum over the query's votes of the voted word's IDF, for every image holding it.

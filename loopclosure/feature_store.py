@@ -1,0 +1,139 @@
+"""Every mapped image's local features, and what its location's index derived from them, in flat arrays.
+
+Verification reads one image's keypoints and descriptors; a map of 50,000 images holds 50
+million descriptors. Keeping them as one ``Features`` object per image costs a Python object
+and three small arrays each; here they live in segments of consecutive images, each a set of
+flat arrays with per-image offsets. Segments are *sealed* once a map store has written them:
+their per-keypoint arrays are then read from its files an image at a time (``mapstore.StoredRows``),
+while the images added since stay in memory as the *tail* until the next checkpoint seals them.
+
+Beside the features, each image may carry its index's state (``RestorableIndex.added_state``:
+e.g. the word each descriptor became), so that a loaded map rebuilds its indexes without
+searching them again.
+"""
+
+from __future__ import annotations
+
+import bisect
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .types import Features
+
+# the arrays of a segment; "index.<key>" arrays hold the index state, each with its own offsets
+POINTS, DESCRIPTORS, SCORES, OFFSETS, SIZES = ("feature_points", "feature_descriptors", "feature_scores",
+                                               "feature_offsets", "image_sizes")
+INDEX_PREFIX = "index."
+
+
+@dataclass
+class Segment:
+    """Consecutive images [first, first + n) as flat arrays (offsets are local: ``offsets[0] == 0``);
+    ``name`` says where they are stored (a map store's chunk), if anywhere."""
+
+    first: int
+    arrays: dict[str, np.ndarray]
+    name: str = ""
+
+    @property
+    def n(self) -> int:
+        return len(self.arrays[OFFSETS]) - 1
+
+    def features(self, local: int) -> Features:
+        a = self.arrays
+        part = slice(int(a[OFFSETS][local]), int(a[OFFSETS][local + 1]))
+        w, h = (int(v) for v in a[SIZES][local])
+        return Features(np.asarray(a[POINTS][part]), np.asarray(a[DESCRIPTORS][part]),
+                        np.asarray(a[SCORES][part]) if SCORES in a else None, (w, h) if w > 0 else None)
+
+    def index_state(self, local: int) -> dict[str, np.ndarray] | None:
+        state = {}
+        for name, values in self.arrays.items():
+            if name.startswith(INDEX_PREFIX) and not name.endswith(".offsets"):
+                offsets = self.arrays[name + ".offsets"]
+                state[name[len(INDEX_PREFIX):]] = np.asarray(values[int(offsets[local]):int(offsets[local + 1])])
+        return state or None
+
+
+def segment_arrays(features: list[Features], states: list[dict[str, np.ndarray] | None],
+                   descriptor_dtype: np.dtype) -> dict[str, np.ndarray]:
+    """The flat arrays of a run of images' features and index states (what a map store writes)."""
+    n = len(features)
+    offsets = np.zeros(n + 1, dtype=np.int64)
+    offsets[1:] = np.cumsum([len(f) for f in features]) if n else []
+    width = next((f.descriptors.shape[1] for f in features if len(f)), 32)
+    arrays = {
+        OFFSETS: offsets,
+        POINTS: np.concatenate([f.points for f in features]).astype(np.float32) if n else np.zeros((0, 2), np.float32),
+        DESCRIPTORS: (np.concatenate([f.descriptors for f in features]).astype(descriptor_dtype) if n
+                      else np.zeros((0, width), descriptor_dtype)),
+        SIZES: np.asarray([f.size or (0, 0) for f in features], dtype=np.int64).reshape(n, 2),
+    }
+    if n and all(f.scores is not None for f in features):
+        arrays[SCORES] = np.concatenate([f.scores for f in features]).astype(np.float32)
+    if n and all(s is not None for s in states):
+        for key in states[0]:
+            parts = [np.asarray(s[key]) for s in states]
+            off = np.zeros(n + 1, dtype=np.int64)
+            off[1:] = np.cumsum([p.size for p in parts])
+            arrays[INDEX_PREFIX + key] = np.concatenate(parts)
+            arrays[INDEX_PREFIX + key + ".offsets"] = off
+    return arrays
+
+
+@dataclass
+class FeatureStore:
+    """Sealed segments, then the tail of images added since; indexed by image like a list."""
+
+    sealed: list[Segment] = field(default_factory=list)
+    tail: list[Features] = field(default_factory=list)
+    tail_states: list[dict[str, np.ndarray] | None] = field(default_factory=list)
+
+    @property
+    def sealed_images(self) -> int:
+        return self.sealed[-1].first + self.sealed[-1].n if self.sealed else 0
+
+    def __len__(self) -> int:
+        return self.sealed_images + len(self.tail)
+
+    def append(self, features: Features, index_state: dict[str, np.ndarray] | None = None) -> None:
+        self.tail.append(features)
+        self.tail_states.append(index_state)
+
+    def _locate(self, image: int) -> tuple[Segment | None, int]:
+        if image < 0:
+            image += len(self)
+        if not 0 <= image < len(self):
+            raise IndexError(image)
+        if image >= self.sealed_images:
+            return None, image - self.sealed_images
+        k = bisect.bisect_right([s.first for s in self.sealed], image) - 1
+        return self.sealed[k], image - self.sealed[k].first
+
+    def __getitem__(self, image: int) -> Features:
+        segment, local = self._locate(image)
+        return self.tail[local] if segment is None else segment.features(local)
+
+    def index_state(self, image: int) -> dict[str, np.ndarray] | None:
+        segment, local = self._locate(image)
+        return self.tail_states[local] if segment is None else segment.index_state(local)
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def arrays(self, start: int, stop: int, descriptor_dtype: np.dtype) -> dict[str, np.ndarray]:
+        """The flat arrays of images [start, stop) (copied out of the segments they lie in)."""
+        images = range(start, stop)
+        return segment_arrays([self[i] for i in images], [self.index_state(i) for i in images], descriptor_dtype)
+
+    def seal(self, segments: list[Segment]) -> None:
+        """Replace the sealed part by ``segments`` (consecutive from image 0, e.g. a store's chunks,
+        mapped); the tail images they now cover leave memory."""
+        end = segments[-1].first + segments[-1].n if segments else 0
+        if end < self.sealed_images or end > len(self):
+            raise ValueError(f"segments end at image {end}; the store holds {len(self)}, "
+                             f"{self.sealed_images} sealed")
+        drop = end - self.sealed_images
+        self.sealed = list(segments)
+        del self.tail[:drop], self.tail_states[:drop]
