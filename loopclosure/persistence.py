@@ -48,6 +48,7 @@ V1_REQUIRED = {"frame_ids", "image_location", "image_descriptors", "feature_offs
 class StoredMap:
     """What a map holds: its manifest, mutable state, image segments (in order) and run records."""
 
+    path: Path
     manifest: dict
     state: dict[str, np.ndarray]
     segments: list[Segment]
@@ -179,7 +180,7 @@ def read_map(path: str | Path) -> StoredMap:
         expected = chunk.end
     if expected != store.manifest["images"]:
         raise InputError(f"{path}: chunks hold {expected} images, the manifest says {store.manifest['images']}")
-    return StoredMap(store.manifest, store.state(), segments, records)
+    return StoredMap(path, store.manifest, store.state(), segments, records)
 
 
 def _read_v1(path: Path) -> StoredMap:
@@ -206,7 +207,7 @@ def _read_v1(path: Path) -> StoredMap:
     arrays.setdefault("image_sizes", np.zeros((n, 2), np.int64))
     arrays.setdefault("image_cameras", np.full((n, 3, 3), np.nan))
     arrays.setdefault("image_timestamps", np.full(n, np.nan))
-    return StoredMap(manifest, arrays, [Segment(0, arrays)] if n else [], manifest.get("records"))
+    return StoredMap(path, manifest, arrays, [Segment(0, arrays)] if n else [], manifest.get("records"))
 
 
 def check_compatible(manifest: dict, config: Config, path: Path | str) -> None:
@@ -252,20 +253,29 @@ def _restore(det, stored: StoredMap) -> None:
     m, a, manifest = det.map, stored.state, stored.manifest
     for descriptor in a["location_descriptors"]:
         m.open_location(descriptor)
-    restorable = _same_index(manifest, det)
+    restorable = bool(m.locations) and _same_index(manifest, det) and isinstance(m.locations[0].index, RestorableIndex)
     cameras, stamps = [], []
     for segment in stored.segments:
         s = segment.arrays
-        for local, loc_id in enumerate(s["image_location"].tolist()):
-            image = segment.first + local
-            feats = segment.features(local)
-            loc = m.locations[loc_id]
-            loc.images.append(image)
-            state = segment.index_state(local) if restorable else None
-            if state is not None and isinstance(loc.index, RestorableIndex):
-                loc.index.add_restored(image, feats.descriptors, state)  # no search: the words it made then
+        where = np.asarray(s["image_location"])
+        for loc_id in np.unique(where).tolist():  # each location's images of this segment, in order
+            locals_ = np.flatnonzero(where == loc_id).tolist()
+            images = [segment.first + k for k in locals_]
+            feats = [segment.features(k) for k in locals_]
+            index = m.locations[loc_id].index
+            m.locations[loc_id].images += images
+            states = [segment.index_state(k) for k in locals_] if restorable else []
+            if states and all(st is not None for st in states):
+                # the words each image made then: no search, and the same index as the run's
+                try:
+                    index.add_restored(images, [f.descriptors for f in feats], states)
+                except (KeyError, ValueError) as exc:
+                    raise InputError(f"{stored.path}: the stored index state of images {images[0]}-{images[-1]} "
+                                     f"does not fit index plugin {det._index_spec.name!r} ({exc})") from None
             else:
-                loc.index.add(image, feats.descriptors)  # rebuilt in the original order: the same index
+                for image, f in zip(images, feats):
+                    index.add(image, f.descriptors)  # rebuilt in the original order: the same index
+        for local, loc_id in enumerate(where.tolist()):
             m.image_location.append(loc_id)
             g = np.array(s["image_descriptors"][local])
             if m.images is not None:

@@ -144,8 +144,9 @@ class RestorableIndex(LocalIndex, Protocol):
         """Return what the last ``add`` derived from its descriptors (1-D arrays, stored with the image)."""
         ...
 
-    def add_restored(self, image: int, descriptors: np.ndarray, state: dict[str, np.ndarray]) -> None:
-        """Add one image exactly as ``add`` did, from its descriptors and the state ``added_state`` gave then."""
+    def add_restored(self, images: list[int], descriptors: list[np.ndarray],
+                     states: list[dict[str, np.ndarray]]) -> None:
+        """Add images in turn exactly as ``add`` did, from their descriptors and the states ``added_state`` gave."""
         ...
 
 

@@ -219,9 +219,11 @@ def test_an_index_restored_from_its_added_states_equals_the_one_that_searched(na
         original.add(i, d)
         states.append({k: v.copy() for k, v in original.added_state().items()})
     restored = plugins.create("index", name)
-    for i, (d, state) in enumerate(zip(images, states)):
-        restored.add_restored(i, d, state)
+    restored.add_restored([0, 1, 2], images[:3], states[:3])  # in batches, as a map's chunks give them
+    restored.add_restored(list(range(3, 10)), images[3:], states[3:])
+    for array in ("df", "head", "pair_image", "pair_next"):
+        assert np.array_equal(getattr(restored._postings, array).view, getattr(original._postings, array).view)
     queries = [flip_bits(rng, images[k], 5) for k in (0, 4, 9)]
     assert [restored.search(q, 0.8) for q in queries] == [original.search(q, 0.8) for q in queries]
     with pytest.raises(ValueError, match="does not fit"):
-        restored.add_restored(10, images[0][:10], states[3])
+        restored.add_restored([10], [images[0][:10]], [states[3]])

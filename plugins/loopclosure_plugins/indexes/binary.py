@@ -70,31 +70,41 @@ class InvertedBinaryIndex:
         if fresh.any():
             self._words.add(np.ascontiguousarray(descriptors[fresh]))
             self._postings.new_words(int(fresh.sum()))
-        self._postings.add_image(word_ids)
-        self._added = {"words": word_ids.astype(np.int32)}
+        distinct = self._postings.add_image(word_ids)
+        self._added = {"words": distinct.astype(np.int32), "new_rows": np.flatnonzero(fresh).astype(np.int32)}
 
     def shrink(self) -> None:
         """Drop the postings' spare capacity (the flat word array is faiss's own)."""
         self._postings.shrink()
 
     def added_state(self) -> dict[str, np.ndarray]:
-        """The word of each descriptor of the last image added."""
+        """The last image added: its distinct words and the rows that became new words."""
         return self._added
 
-    def add_restored(self, image: int, descriptors: np.ndarray, state: dict[str, np.ndarray]) -> None:
-        """Add an image from its stored words: no search (a map's load)."""
+    def add_restored(self, images: list[int], descriptors: list[np.ndarray],
+                     states: list[dict[str, np.ndarray]]) -> None:
+        """Add images from their stored states (a map's load): no search, one add for them all
+        (a state: the image's distinct words, and the rows of its descriptors that became new words)."""
         import faiss
 
-        descriptors = np.ascontiguousarray(descriptors, dtype=np.uint8)
-        if self._words is None:
-            self._words = faiss.IndexBinaryFlat(descriptors.shape[1] * 8)
-        word_ids = np.asarray(state["words"], dtype=np.int64)
-        new = word_ids[word_ids >= self._words.ntotal]
-        if word_ids.shape != (descriptors.shape[0],) or not np.array_equal(
-                new, np.arange(self._words.ntotal, self._words.ntotal + new.size)):
-            raise ValueError("stored index state does not fit the image's descriptors")
-        self._images.append(image)
-        self._add_words(word_ids, descriptors)
+        start = total = self.words
+        codes = []
+        for d, state in zip(descriptors, states):
+            d = np.ascontiguousarray(d, dtype=np.uint8)
+            if self._words is None:
+                self._words = faiss.IndexBinaryFlat(d.shape[1] * 8)
+            rows = np.asarray(state["new_rows"], dtype=np.int64)
+            words = state["words"]
+            if (rows.size and rows[-1] >= d.shape[0]) or (len(words) and int(words[-1]) >= total + rows.size):
+                raise ValueError("stored index state does not fit the image's descriptors")
+            codes.append(d[rows])
+            total += rows.size
+        if total > start:
+            self._words.add(np.ascontiguousarray(np.concatenate(codes)))
+            self._postings.new_words(total - start)
+        for state in states:
+            self._postings.add_distinct(np.asarray(state["words"], dtype=np.int64))
+        self._images += list(images)
 
     def search(self, descriptors: np.ndarray, ratio: float) -> dict[int, float]:
         if self._words is None or self._words.ntotal == 0 or descriptors.shape[0] == 0:

@@ -187,8 +187,9 @@ class IVFBinaryIndex:
             lists = np.ascontiguousarray(fresh_lists, dtype=np.int64)
             self._words.add_core(ids.size, faiss.swig_ptr(codes), faiss.swig_ptr(ids), faiss.swig_ptr(lists))
             self._postings.new_words(ids.size)
-        self._postings.add_image(word_ids)
-        self._added = {"words": word_ids.astype(np.int32), "lists": np.asarray(fresh_lists, dtype=np.int16)}
+        distinct = self._postings.add_image(word_ids)
+        self._added = {"words": distinct.astype(np.int32), "new_rows": np.flatnonzero(fresh).astype(np.int32),
+                       "lists": np.asarray(fresh_lists, dtype=np.int16)}
 
     def shrink(self) -> None:
         """Rewrite every list at its exact size and drop the postings' spare capacity.
@@ -214,20 +215,38 @@ class IVFBinaryIndex:
         self._shrunk_at = self._words.ntotal
 
     def added_state(self) -> dict[str, np.ndarray]:
-        """The word of each descriptor of the last image added and the list of each new word."""
+        """The last image added: its distinct words, the rows that became new words, and their lists."""
         return self._added
 
-    def add_restored(self, image: int, descriptors: np.ndarray, state: dict[str, np.ndarray]) -> None:
-        """Add an image from its stored words and lists: no quantisation, no search (a map's load)."""
-        descriptors = self._checked(descriptors)
+    def add_restored(self, images: list[int], descriptors: list[np.ndarray],
+                     states: list[dict[str, np.ndarray]]) -> None:
+        """Add images from their stored states (a map's load): no quantisation, no search, one faiss
+        add for them all. A state is the image's distinct words, the rows of its descriptors that
+        became new words (their ids follow the index's count, in row order) and their lists."""
+        import faiss
+
         self._new_words()
-        word_ids = np.asarray(state["words"], dtype=np.int64)
-        fresh = int((word_ids >= self._words.ntotal).sum())
-        if word_ids.shape != (descriptors.shape[0],) or fresh != len(state["lists"]) or not np.array_equal(
-                word_ids[word_ids >= self._words.ntotal], np.arange(self._words.ntotal, self._words.ntotal + fresh)):
-            raise ValueError("stored index state does not fit the image's descriptors")
-        self._images.append(image)
-        self._add_words(word_ids, descriptors, state["lists"])
+        start = total = self._words.ntotal
+        codes, lists = [], []
+        for d, state in zip(descriptors, states):
+            d = self._checked(d)
+            rows = np.asarray(state["new_rows"], dtype=np.int64)
+            words = state["words"]
+            if rows.size != len(state["lists"]) or (rows.size and rows[-1] >= d.shape[0]) or (
+                    len(words) and int(words[-1]) >= total + rows.size):
+                raise ValueError("stored index state does not fit the image's descriptors")
+            codes.append(d[rows])
+            lists.append(np.asarray(state["lists"], dtype=np.int64))
+            total += rows.size
+        if total > start:
+            ids = np.arange(start, total, dtype=np.int64)
+            code_rows = np.ascontiguousarray(np.concatenate(codes))
+            list_nos = np.ascontiguousarray(np.concatenate(lists))
+            self._words.add_core(ids.size, faiss.swig_ptr(code_rows), faiss.swig_ptr(ids), faiss.swig_ptr(list_nos))
+            self._postings.new_words(ids.size)
+        for state in states:
+            self._postings.add_distinct(np.asarray(state["words"], dtype=np.int64))
+        self._images += list(images)
 
     def search(self, descriptors: np.ndarray, ratio: float) -> dict[int, float]:
         if self._words is None or self._words.ntotal == 0 or descriptors.shape[0] == 0:

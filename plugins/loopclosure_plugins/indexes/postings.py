@@ -61,11 +61,17 @@ class Postings:
         self.df.extend(0, count)
         self.head.extend(-1, count)
 
-    def add_image(self, word_ids: np.ndarray) -> None:
-        """Record that the next local image holds ``word_ids`` (repeats are counted once)."""
+    def add_image(self, word_ids: np.ndarray) -> np.ndarray:
+        """Record that the next local image holds ``word_ids`` (repeats are counted once); return its
+        distinct words, ascending (what ``add_distinct`` takes to record the same again)."""
+        unique = np.unique(word_ids)
+        self.add_distinct(unique)
+        return unique
+
+    def add_distinct(self, unique: np.ndarray) -> None:
+        """Record that the next local image holds the distinct, ascending words ``unique``."""
         local = self.images
         self.images += 1
-        unique = np.unique(word_ids)
         if unique.size == 0:
             return
         start = self.pair_image.size
