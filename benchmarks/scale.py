@@ -39,6 +39,7 @@ import json
 import os
 import platform
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -146,8 +147,6 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
     loads: list[dict] = []
     store = out.with_suffix(".lcmap")
     if checkpoint_every:
-        import shutil
-
         shutil.rmtree(store, ignore_errors=True)
     base_rss = _rss_mb()
     load_start = os.getloadavg()
@@ -178,8 +177,13 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
                 ckpt["disk_bytes"].append(sum(f.stat().st_size for f in store.rglob("*") if f.is_file()))
                 ckpt["compacted"].append(done.compacted)
                 if i + 1 in load_at:
+                    # the map as it is now, kept (hard links: chunks never change) to load again later
+                    # on an idle machine: python benchmarks/scale.py --load-worker COPY REPORT
+                    kept = out.with_suffix(f".{i + 1}.lcmap")
+                    shutil.rmtree(kept, ignore_errors=True)
+                    shutil.copytree(store, kept, copy_function=os.link)
                     report = out.with_suffix(f".load-{i + 1}.json")
-                    subprocess.run([sys.executable, __file__, "--load-worker", str(store), str(report)], check=True)
+                    subprocess.run([sys.executable, __file__, "--load-worker", str(kept), str(report)], check=True)
                     loads.append(json.loads(report.read_text()))
             if i % 250 == 0 or i + 1 == frames:
                 rss_at.append(i + 1)
@@ -308,6 +312,37 @@ def plot(results: dict, recs: dict, path: Path) -> None:
     fig.savefig(path, dpi=110)
 
 
+def table(results: dict) -> str:
+    """The markdown tables of a result: time, memory and recall per size and mode; the map store per size."""
+    def num(v, digits=1):
+        return "" if v is None else f"{v:,.{digits}f}"
+
+    rows = ["| mode | frames | median ms (CPU) | p95 ms | median ms of the last 1,000 frames (CPU) | images searched "
+            "(median) | locations | RSS MB (anonymous) | recall | precision |", "|" + "---|" * 10]
+    for mode in ("hierarchy", "flat"):
+        for n, r in results.get(mode, {}).items():
+            if not isinstance(r, dict):
+                continue
+            anon = r.get("rss_anon_mb_at_size")
+            rows.append(
+                f"| {mode} | {int(n):,} | {num(r['per_frame_ms']['median'])} ({num(r['per_frame_cpu_ms']['median'])}) "
+                f"| {num(r['per_frame_ms']['p95'])} | {num(r['median_ms_last_1000_frames'])} "
+                f"({num(r['median_cpu_ms_last_1000_frames'])}) | {num(r['images_searched_per_frame']['median'], 0)} "
+                f"| {r['locations']:,} | {num(r['rss_mb_at_size'], 0)}{f' ({num(anon, 0)})' if anon else ''} "
+                f"| {r['recall']:.3f} | {r['precision']:.3f} |")
+    store = ["| map size (images) | checkpoint of 100 frames, median ms | MB written | with a compaction, max ms "
+             "| map folder MB | bytes per image | load s (RSS MB) |", "|" + "---|" * 7]
+    for n, r in results.get("hierarchy", {}).items():
+        if isinstance(r, dict) and "checkpoint" in r:
+            c, disk, load = r["checkpoint"], r.get("map_on_disk", {}), r.get("load", {})
+            store.append(
+                f"| {int(n):,} | {num((c['median_s'] or 0) * 1000)} | {num((c['median_bytes'] or 0) / 1e6)} "
+                f"| {num((c['with_compaction_max_s'] or 0) * 1000, 0) if c['with_compaction_max_s'] else ''} "
+                f"| {num(disk.get('mb'))} | {disk.get('bytes_per_image', 0):,} "
+                f"| {num(load.get('load_s'), 2)} ({num(load.get('rss_mb'), 0)}) |")
+    return "\n".join(rows) + "\n\n" + "\n".join(store) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, nargs="+", default=[1000, 2000, 5000, 21815])
@@ -325,6 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "scale.json")
     ap.add_argument("--render-only", action="store_true")
     ap.add_argument("--plot-only", action="store_true", help="redraw the PNG from --out and the cached records")
+    ap.add_argument("--table", type=Path, default=None, help="also write the results as markdown tables here")
     ap.add_argument("--checkpoint-every", type=int, default=100,
                     help="the hierarchy's map is checkpointed every N frames (0: never), and loaded at each --frames size")
     ap.add_argument("--worker", nargs=4, metavar=("MODE", "FRAMES", "TOTAL", "OUT"), help=argparse.SUPPRESS)
@@ -358,12 +394,15 @@ def main(argv: list[str] | None = None) -> int:
     tag = (f"-{Path(args.config).stem}" if args.config else "") + "".join(f"-{o}" for o in args.overrides)
     tag = tag.replace("/", "_")
     if args.plot_only:
-        recs = {mode: dict(np.load(args.cache / f"{mode}-{args.descriptor}-{index}{tag}-{n}-of-{total}.npz"))
+        recs = {mode: dict(np.load(args.cache / f"{mode}-seed{args.seed}-{args.descriptor}-{index}{tag}-{n}-of-{total}.npz"))
                 for mode, n in modes.items()}
-        plot(json.loads(args.out.read_text()), recs, args.out.with_suffix(".png"))
+        results = json.loads(args.out.read_text())
+        if args.table:
+            args.table.write_text(table(results))
+        plot(results, recs, args.out.with_suffix(".png"))
         return 0
     for mode, n in modes.items():
-        out = args.cache / f"{mode}-{args.descriptor}-{index}{tag}-{n}-of-{total}.npz"
+        out = args.cache / f"{mode}-seed{args.seed}-{args.descriptor}-{index}{tag}-{n}-of-{total}.npz"
         cmd = [sys.executable, __file__, "--worker", mode, str(n), str(total), str(out), "--seed", str(args.seed),
                "--descriptor", args.descriptor, "--index", index, "--cache", str(args.cache),
                *(f"--set={o}" for o in args.overrides), *(["--config", args.config] if args.config else []),
@@ -451,6 +490,8 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     plot(results, recs, args.out.with_suffix(".png"))
+    if args.table:
+        args.table.write_text(table(results))
     print(json.dumps({m: {n: {"median": r["per_frame_ms"]["median"], "p95": r["per_frame_ms"]["p95"],
                               "recall": r["recall"], "precision": r["precision"]}
                           for n, r in results[m].items() if isinstance(r, dict)} for m in ("hierarchy", "flat")},

@@ -118,7 +118,10 @@ class LoopDetector:
             "matcher", resolve_plugin_name("matcher", c.matcher.name, kind), **c.matcher.options)
         self._index_spec = plugins.get_spec("index", resolve_plugin_name("index", c.index.name, kind))
         _check_kinds(self.features, self.matcher, "matcher", self.matcher.name)
-        _check_kinds(self.features, self._new_index(), "index", self._index_spec.name)
+        probe = self._new_index()
+        _check_kinds(self.features, probe, "index", self._index_spec.name)
+        # every location's index comes from this plugin: what it can do is asked once
+        self._restorable, self._shrinkable = isinstance(probe, RestorableIndex), isinstance(probe, ShrinkableIndex)
         self.params = c.detector
         self.calibration = None
         if self.params.t_nn == "auto":
@@ -401,16 +404,14 @@ class LoopDetector:
         index = m.locations[target].index
         self.frame_ids.append(frame.index)
         self.recent.add(frame.timestamp)
-        self.image_features.append(feats, index.added_state() if isinstance(index, RestorableIndex) else None)
+        self.image_features.append(feats, index.added_state() if self._restorable else None)
         self.image_descriptors.append(g)
         self.image_cameras.append(None if frame.camera is None else np.asarray(frame.camera, dtype=np.float64))
         if self.calibration is not None:
             self.calibration.observe(g)
         self.filter.add_pose()
-        if self.active is not None and self.active != target:
-            left = m.locations[self.active].index
-            if isinstance(left, ShrinkableIndex):  # the map moves on: the location it leaves rarely grows again
-                left.shrink()
+        if self._shrinkable and self.active is not None and self.active != target:
+            m.locations[self.active].index.shrink()  # the map moves on: the location it leaves rarely grows again
         self.active = target
         return target, opened
 

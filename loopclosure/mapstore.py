@@ -35,6 +35,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, Iterable
 
 import numpy as np
 
@@ -48,6 +49,16 @@ RECORDS = "records.jsonl"
 MERGE_COUNT = 8  # chunks of one size class merged at once
 SEALED_CLASS_IMAGES = 4096  # chunks this large are never merged: the largest rewrite stays bounded
 ROWS_MIN_BYTES = 1 << 16  # smaller per-keypoint arrays are read whole
+
+
+@dataclass(frozen=True)
+class Piece:
+    """What one new chunk will hold: images, run records, and a function building its arrays."""
+
+    images: tuple[int, int]
+    records_range: tuple[int, int]
+    arrays: Callable[[], dict[str, np.ndarray]]
+    records: list[dict]
 
 
 @dataclass(frozen=True)
@@ -147,6 +158,29 @@ class StoredRows:
             os.close(fd)
 
 
+class Joined:
+    """Arrays (or ``StoredRows``) joined along their first axis, written as one ``.npy`` a block of rows
+    at a time: merging chunks never holds the merged arrays in memory."""
+
+    BLOCK_BYTES = 1 << 22
+
+    def __init__(self, parts: list) -> None:
+        self.parts = parts
+        self.dtype = np.dtype(parts[0].dtype)
+        self.row_shape = tuple(parts[0].shape[1:])
+
+    def write(self, fh) -> None:
+        rows = sum(int(p.shape[0]) for p in self.parts)
+        header = {"descr": np.lib.format.dtype_to_descr(self.dtype), "fortran_order": False,
+                  "shape": (rows, *self.row_shape)}
+        np.lib.format.write_array_header_1_0(fh, header)
+        row_bytes = max(1, int(np.prod(self.row_shape, dtype=np.int64)) * self.dtype.itemsize)
+        block = max(1, self.BLOCK_BYTES // row_bytes)
+        for part in self.parts:
+            for start in range(0, int(part.shape[0]), block):
+                fh.write(np.ascontiguousarray(part[start:start + block], dtype=self.dtype).tobytes())
+
+
 class MapStore:
     """One map folder: read its manifest, append a checkpoint, compact, map its chunks."""
 
@@ -219,20 +253,19 @@ class MapStore:
 
     # --- writing --------------------------------------------------------------------------
 
-    def commit(self, manifest: dict, state: dict[str, np.ndarray], chunk: dict[str, np.ndarray] | None,
-               images: tuple[int, int], records: list[dict], records_range: tuple[int, int],
-               fresh: bool) -> None:
-        """Write a checkpoint: the new chunk of ``images``/``records_range`` (none if both are empty),
-        the state, then ``manifest`` (given without its chunk list and state: added here).
-        ``fresh`` starts the chunk list anew (another map, or this one rewritten whole)."""
+    def commit(self, manifest: dict, state: dict[str, np.ndarray], pieces: Iterable[Piece], fresh: bool) -> None:
+        """Write a checkpoint: a new chunk per piece (built one at a time), the state, then ``manifest``
+        (given without its chunk list and state: added here). ``fresh`` starts the chunk list anew
+        (another map, or this one rewritten whole)."""
         self.path.mkdir(parents=True, exist_ok=True)
         generation = 1 if self.manifest is None else int(self.manifest["generation"]) + 1
         chunks = [] if fresh else self.chunks
-        if images[1] > images[0] or records_range[1] > records_range[0]:
-            new = Chunk(f"chunk-{generation:06d}-{images[0]:07d}-{images[1]:07d}", images[0], images[1],
-                        records_range[0], records_range[1])
-            self._write_chunk(new, chunk or {}, records)
-            chunks.append(new)
+        for piece in pieces:
+            (a, b), (ra, rb) = piece.images, piece.records_range
+            if b > a or rb > ra:
+                new = Chunk(f"chunk-{generation:06d}-{a:07d}-{b:07d}", a, b, ra, rb)
+                self._write_chunk(new, piece.arrays(), piece.records)
+                chunks.append(new)
         state_name = f"state-{generation:06d}.npz"
         self.bytes_written += _write_file(self.path / state_name, lambda fh: np.savez(fh, **state))
         self._write_manifest({**manifest, "format": FORMAT, "version": VERSION, "generation": generation,
@@ -246,9 +279,8 @@ class MapStore:
         tmp.mkdir()
         try:
             for name, array in arrays.items():
-                self.bytes_written += _write_file(tmp / f"{name}.npy",
-                            lambda fh, a=array: np.lib.format.write_array(fh, np.ascontiguousarray(a),
-                                                                          allow_pickle=False))
+                joined = array if isinstance(array, Joined) else Joined([array])
+                self.bytes_written += _write_file(tmp / f"{name}.npy", joined.write)
             if records:
                 text = "".join(json.dumps(r) + "\n" for r in records)
                 self.bytes_written += _write_file(tmp / RECORDS, lambda fh: fh.write(text.encode()))
@@ -304,7 +336,7 @@ class MapStore:
                 shift = np.cumsum([0] + [int(p[name][-1]) for p in having[:-1]])
                 arrays[name] = np.concatenate([np.zeros(1, np.int64)] + [p[name][1:] + s for p, s in zip(having, shift)])
             else:
-                arrays[name] = np.concatenate([p[name] for p in having])
+                arrays[name] = Joined([p[name] for p in having])  # written part by part: no merged copy in memory
         for name in [n for n in arrays if n.endswith(".offsets")]:
             if name[:-len(".offsets")] not in arrays:
                 del arrays[name]

@@ -37,7 +37,7 @@ from . import plugins
 from .config import Config, validate
 from .errors import InputError
 from .feature_store import FeatureStore, Segment
-from .mapstore import FORMAT, VERSION, MapStore
+from .mapstore import FORMAT, SEALED_CLASS_IMAGES, VERSION, MapStore, Piece
 from .types import RestorableIndex
 
 V1_REQUIRED = {"frame_ids", "image_location", "image_descriptors", "feature_offsets", "feature_points",
@@ -145,8 +145,14 @@ def save_map(detector, path: str | Path, records: list[dict] | None = None, extr
     first = m["images"] if continues else 0
     records_first = (m["records"] or 0) if continues else 0
     new_records = list(records[records_first:]) if records else []
-    store.commit(_manifest(d, records, extra), _state(d), _image_arrays(d, first, n), (first, n), new_records,
-                 (records_first, records_first + len(new_records)), fresh=not continues)
+    # a whole map is written in chunks of at most SEALED_CLASS_IMAGES images, built one at a time
+    bounds = list(range(first, n, SEALED_CLASS_IMAGES)) + [n]
+    records_end = records_first + len(new_records)
+    pieces = [Piece((a, b), (records_first, records_first if b < n else records_end),
+                    lambda a=a, b=b: _image_arrays(d, a, b), [] if b < n else new_records)
+              for a, b in zip(bounds[:-1], bounds[1:])] or [Piece((n, n), (records_first, records_end), dict,
+                                                                new_records)]
+    store.commit(_manifest(d, records, extra), _state(d), pieces, fresh=not continues)
     compacted = store.compact()
     known = {s.name: s for s in d.image_features.sealed}
     d.image_features.seal([known.get(c.name) or Segment(c.first, store.chunk_arrays(c), c.name)

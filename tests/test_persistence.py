@@ -81,6 +81,35 @@ def test_a_loaded_map_continues_in_its_folder_and_equals_an_uninterrupted_run(se
     assert outcomes(got) == expected
 
 
+def test_saving_another_map_into_a_folder_replaces_it_whole(sequence, tmp_path):
+    path = tmp_path / "m.lcmap"
+    first, second = LoopDetector(config()), LoopDetector(config())
+    for img in sequence[:6]:
+        first.process(img)
+    for img in sequence[10:14]:
+        second.process(img)
+    save_map(first, path)
+    done = save_map(second, path)
+    assert done.rewritten and done.images == 4
+    assert _state_of(load_map(path)[0]) == _state_of(second)
+    assert len([p for p in path.iterdir() if p.name.startswith("chunk-")]) == 1
+
+
+def test_a_whole_map_is_written_in_bounded_chunks_with_its_records(sequence, tmp_path, monkeypatch):
+    import loopclosure.persistence as persistence
+
+    monkeypatch.setattr(persistence, "SEALED_CLASS_IMAGES", 7)  # as a 50,000-image map in 4,096-image chunks
+    det = LoopDetector(config())
+    for img in sequence[:20]:
+        det.process(img)
+    records = [{"frame": i} for i in range(20)]
+    save_map(det, tmp_path / "m.lcmap", records=records)
+    chunks = json.loads((tmp_path / "m.lcmap" / "manifest.json").read_text())["chunks"]
+    assert [c["images"] for c in chunks] == [[0, 7], [7, 14], [14, 20]]
+    restored, manifest = load_map(tmp_path / "m.lcmap")
+    assert _state_of(restored) == _state_of(det) and manifest["records"] == records
+
+
 def test_many_checkpoints_are_compacted_into_few_chunks(sequence, tmp_path):
     det = LoopDetector(config())
     path = tmp_path / "m.lcmap"
