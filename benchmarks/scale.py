@@ -272,12 +272,13 @@ def plot(results: dict, recs: dict, path: Path) -> None:
         wall = rec["wall_ms"]
         x = np.arange(1, wall.size + 1)
         w = 200
-        ax1.plot(x, wall, ",", color=colour, alpha=0.3)
+        ax1.plot(x, wall, ",", color=colour, alpha=0.15, zorder=1)
         if wall.size >= w:
             ends = np.arange(w, wall.size + 1, w // 4)
             for key, style, what in (("wall_ms", "-", "wall"), ("cpu_ms", ":", "CPU")):
                 med = [np.median(rec[key][e - w:e]) for e in ends]
-                ax1.plot(ends, med, style, color=colour, label=f"{mode}: median {what} ms of {w} frames")
+                ax1.plot(ends, med, style, color="navy" if mode == "hierarchy" else "darkred", lw=1.2, zorder=3,
+                         label=f"{mode}: median {what} ms of {w} frames")
         ax2.plot(rec["rss_at"], rec["rss_mb"], color=colour, label=f"{mode}: RSS")
         if "rss_anon_mb" in rec:
             ax2.plot(rec["rss_at"], rec["rss_anon_mb"], ":", color=colour, label=f"{mode}: anonymous (not file pages)")
@@ -290,15 +291,19 @@ def plot(results: dict, recs: dict, path: Path) -> None:
             twin = ax3.twinx()
             twin.plot(at, rec["checkpoint_disk_bytes"] / 1e9, color="gray", lw=1)
             twin.set_ylabel("map folder on disk (GB, grey)")
-            for load in json.loads(str(rec["loads"])):
-                ax3.annotate(f"load {load['load_s']:.1f} s", (load["images"], 0), textcoords="offset points",
-                             xytext=(0, 12), ha="center", fontsize=7, arrowprops={"arrowstyle": "-", "lw": 0.5})
-    ax1.axhline(30, color="gray", ls="--", lw=0.8, label="30 ms target (median)")
+            loads = json.loads(str(rec["loads"]))
+            if loads:
+                twin.text(0.98, 0.45, "load by a new process:\n" + "\n".join(
+                    f"{x['images']:,} images: {x['load_s']:.1f} s" for x in loads), transform=twin.transAxes,
+                    ha="right", va="bottom", fontsize=7, zorder=5,
+                    bbox={"facecolor": "white", "edgecolor": "lightgray", "alpha": 0.9})
+    ax1.axhline(25, color="gray", ls="--", lw=0.8, label="25 ms target (median at 21,815)")
     ax1.set_xlabel("map size (images)")
     ax1.set_ylabel("per-frame time (ms, wall)")
     ax1.set_yscale("log")
     ax1.legend(fontsize=8)
-    ax2.axhline(2048, color="gray", ls="--", lw=0.8, label="2 GiB target")
+    ax2.axhline(2048, color="gray", ls="--", lw=0.8, label="2 GiB target (50,000)")
+    ax2.axhline(1024, color="gray", ls=":", lw=0.8, label="1 GiB target (21,815)")
     ax2.set_xlabel("map size (images)")
     ax2.set_ylabel("RSS (MB)")
     ax2.legend(fontsize=8)
