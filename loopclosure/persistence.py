@@ -36,7 +36,7 @@ import numpy as np
 from . import plugins
 from .config import Config, validate
 from .errors import InputError
-from .feature_store import FeatureStore, Segment
+from .feature_store import INDEX_PREFIX, FeatureStore, Segment
 from .mapstore import FORMAT, SEALED_CLASS_IMAGES, VERSION, MapStore, Piece
 from .types import RestorableIndex
 
@@ -290,6 +290,9 @@ def _restore(det, stored: StoredMap) -> None:
         cameras += [None if np.isnan(k).any() else np.array(k) for k in s["image_cameras"]]
         stamps += np.asarray(s["image_timestamps"], dtype=np.float64).tolist()
         det.frame_ids += np.asarray(s["frame_ids"]).tolist()
+    if not restorable:  # states another index made would not fit this one's: later saves must not carry them
+        stored.segments = [Segment(seg.first, {k: v for k, v in seg.arrays.items() if not k.startswith(INDEX_PREFIX)},
+                                   seg.name) for seg in stored.segments]
     det.image_features = FeatureStore(sealed=[seg for seg in stored.segments if seg.name])
     if not det.image_features.sealed:  # a version-1 file: its arrays are in memory, held as the tail
         det.image_features = FeatureStore()

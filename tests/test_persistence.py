@@ -110,6 +110,20 @@ def test_a_whole_map_is_written_in_bounded_chunks_with_its_records(sequence, tmp
     assert _state_of(restored) == _state_of(det) and manifest["records"] == records
 
 
+def test_a_map_loaded_with_another_index_is_rebuilt_and_saved_without_the_old_states(sequence, tmp_path):
+    det = LoopDetector(config())  # obindex-ivf, the default for ORB
+    for img in sequence[:12]:
+        det.process(img)
+    save_map(det, tmp_path / "ivf.lcmap")
+    flat_words = load_config(None, ["recent_window=8", "t_inliers=30", "index.name=obindex"])
+    other, _ = load_map(tmp_path / "ivf.lcmap", flat_words)
+    assert other._index_spec.name == "obindex" and len(other) == 12
+    save_map(other, tmp_path / "obindex.lcmap")
+    again, _ = load_map(tmp_path / "obindex.lcmap", flat_words)
+    rest = sequence[12:]
+    assert outcomes([again.process(img) for img in rest]) == outcomes([other.process(img) for img in rest])
+
+
 def test_many_checkpoints_are_compacted_into_few_chunks(sequence, tmp_path):
     det = LoopDetector(config())
     path = tmp_path / "m.lcmap"
