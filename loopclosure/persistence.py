@@ -145,13 +145,13 @@ def save_map(detector, path: str | Path, records: list[dict] | None = None, extr
     first = m["images"] if continues else 0
     records_first = (m["records"] or 0) if continues else 0
     new_records = list(records[records_first:]) if records else []
-    # a whole map is written in chunks of at most SEALED_CLASS_IMAGES images, built one at a time
-    bounds = list(range(first, n, SEALED_CLASS_IMAGES)) + [n]
+    # a whole map is written in chunks of at most SEALED_CLASS_IMAGES images, built one at a time; the
+    # last one takes the new records (and is the only one when the frames since were all skipped)
+    starts = list(range(first, n, SEALED_CLASS_IMAGES)) or [first]
     records_end = records_first + len(new_records)
-    pieces = [Piece((a, b), (records_first, records_first if b < n else records_end),
-                    lambda a=a, b=b: _image_arrays(d, a, b), [] if b < n else new_records)
-              for a, b in zip(bounds[:-1], bounds[1:])] or [Piece((n, n), (records_first, records_end), dict,
-                                                                new_records)]
+    pieces = [Piece((a, b), (records_first, records_end if b == n else records_first),
+                    lambda a=a, b=b: _image_arrays(d, a, b), new_records if b == n else [])
+              for a, b in zip(starts, starts[1:] + [n])]
     store.commit(_manifest(d, records, extra), _state(d), pieces, fresh=not continues)
     compacted = store.compact()
     known = {s.name: s for s in d.image_features.sealed}

@@ -124,6 +124,18 @@ def test_a_map_loaded_with_another_index_is_rebuilt_and_saved_without_the_old_st
     assert outcomes([again.process(img) for img in rest]) == outcomes([other.process(img) for img in rest])
 
 
+def test_a_checkpoint_after_only_skipped_frames_keeps_their_records(sequence, tmp_path):
+    det = LoopDetector(config())
+    for img in sequence[:5]:
+        det.process(img)
+    records = [{"frame": i} for i in range(5)]
+    save_map(det, tmp_path / "m.lcmap", records=records)
+    records.append({"frame": 5, "skipped": "unreadable image"})  # a record, no image
+    assert save_map(det, tmp_path / "m.lcmap", records=records).images == 0
+    restored, manifest = load_map(tmp_path / "m.lcmap")
+    assert len(restored) == 5 and manifest["records"] == records
+
+
 def test_many_checkpoints_are_compacted_into_few_chunks(sequence, tmp_path):
     det = LoopDetector(config())
     path = tmp_path / "m.lcmap"
