@@ -28,6 +28,12 @@ or preset, ``--index`` picks the index plugin and ``--set`` overrides any config
 both modes (the flat baseline ignores the location settings). ``--reuse`` summarises the per-frame
 records a mode left in the cache instead of running it again (``runs`` in the JSON says which),
 ``--plot-only`` redraws the PNG.
+The hierarchy's map is checkpointed every ``--checkpoint-every`` frames (100) into a map folder
+in the cache, timed apart from the frames, and at each size in ``--frames`` a new process loads it
+(the map at that size is kept, hard-linked, for loading again: ``--load-worker MAP OUT``); the JSON
+gives per size the checkpoint's median time and bytes, the folder's size and the load's time and
+memory. RSS is recorded with its anonymous part (what is not file pages). ``--table`` also writes
+the markdown tables of ``docs/scale.md``.
 The load average before and after is recorded, and per-frame CPU time (``time.process_time``,
 all threads) beside wall time: on a shared machine other work slows the wall clock.
 """
@@ -131,6 +137,7 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
     frames (and at each size in ``load_at``, where a new process then loads it); checkpoints are
     timed on their own, outside the per-frame times."""
     from loopclosure.detector import LoopDetector
+    from loopclosure.mapstore import MapStore
     from loopclosure.persistence import save_map
     from loopclosure.types import Frame
 
@@ -174,7 +181,7 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
                 ckpt["at"].append(i + 1)
                 ckpt["s"].append(time.perf_counter() - t0)
                 ckpt["bytes"].append(done.bytes_written)
-                ckpt["disk_bytes"].append(sum(f.stat().st_size for f in store.rglob("*") if f.is_file()))
+                ckpt["disk_bytes"].append(MapStore(store).disk_bytes())
                 ckpt["compacted"].append(done.compacted)
                 if i + 1 in load_at:
                     # the map as it is now, kept (hard links: chunks never change) to load again later
@@ -334,7 +341,7 @@ def table(results: dict) -> str:
                 f"| {num(r['per_frame_ms']['p95'])} | {num(r['median_ms_last_1000_frames'])} "
                 f"({num(r['median_cpu_ms_last_1000_frames'])}) | {num(r['images_searched_per_frame']['median'], 0)} "
                 f"| {r['locations']:,} | {num(r['rss_mb_at_size'], 0)}{f' ({num(anon, 0)})' if anon else ''} "
-                f"| {r['recall']:.3f} | {r['precision']:.3f} |")
+                f"| {num(r['recall'], 3)} | {num(r['precision'], 3)} |")
     store = ["| map size (images) | checkpoint of 100 frames, median ms | MB written | with a compaction, max ms "
              "| map folder MB | bytes per image | load s (RSS MB) |", "|" + "---|" * 7]
     for n, r in results.get("hierarchy", {}).items():

@@ -6,7 +6,7 @@ import os
 import re
 import tempfile
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import BinaryIO, Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -141,8 +141,9 @@ def current_umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write a file so that a crash leaves either the old file or the new one, never half of one.
+def atomic_write(path: Path, write: Callable[[BinaryIO], object]) -> int:
+    """Write a file through ``write(fh)`` so that a crash leaves either the old file or the new one,
+    never half of one (a temporary file, fsynced, then renamed); returns the bytes written.
 
     The file gets the mode a plain ``open(path, "w")`` would give (0644 under the usual umask):
     ``mkstemp`` creates its file 0600, which would hide results from other users and web servers.
@@ -154,13 +155,19 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         if hasattr(os, "fchmod"):  # POSIX; Windows has no such modes
             os.fchmod(fd, 0o666 & ~current_umask())
         with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
+            write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+            size = fh.tell()
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    return size
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    atomic_write(path, lambda fh: fh.write(data))
 
 
 def atomic_write_text(path: Path, text: str) -> None:

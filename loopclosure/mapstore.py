@@ -32,7 +32,6 @@ import json
 import math
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
@@ -40,7 +39,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from .errors import InputError
-from .io import current_umask
+from .io import atomic_write
 
 FORMAT = "loopclosure-map"
 VERSION = 2
@@ -71,6 +70,11 @@ class Chunk:
     records_first: int
     records_end: int
 
+    @staticmethod
+    def new(generation: int, first: int, end: int, records_first: int, records_end: int) -> "Chunk":
+        """A chunk written by checkpoint (or compaction) ``generation``: its name is unique in the folder."""
+        return Chunk(f"chunk-{generation:06d}-{first:07d}-{end:07d}", first, end, records_first, records_end)
+
     @property
     def images(self) -> int:
         return self.end - self.first
@@ -92,23 +96,6 @@ def _fsync_dir(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
-
-
-def _write_file(path: Path, write) -> int:
-    """``write(fh)`` into ``path`` under a temporary name, fsynced, then renamed; returns the bytes written."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o666 & ~current_umask()) if hasattr(os, "fchmod") else None
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-            size = fh.tell()
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return size
 
 
 def _size_class(images: int) -> int:
@@ -263,11 +250,11 @@ class MapStore:
         for piece in pieces:
             (a, b), (ra, rb) = piece.images, piece.records_range
             if b > a or rb > ra:
-                new = Chunk(f"chunk-{generation:06d}-{a:07d}-{b:07d}", a, b, ra, rb)
+                new = Chunk.new(generation, a, b, ra, rb)
                 self._write_chunk(new, piece.arrays(), piece.records)
                 chunks.append(new)
         state_name = f"state-{generation:06d}.npz"
-        self.bytes_written += _write_file(self.path / state_name, lambda fh: np.savez(fh, **state))
+        self.bytes_written += atomic_write(self.path / state_name, lambda fh: np.savez(fh, **state))
         self._write_manifest({**manifest, "format": FORMAT, "version": VERSION, "generation": generation,
                               "chunks": [c.as_json() for c in chunks], "state": state_name})
         self.remove_unreferenced()
@@ -280,10 +267,10 @@ class MapStore:
         try:
             for name, array in arrays.items():
                 joined = array if isinstance(array, Joined) else Joined([array])
-                self.bytes_written += _write_file(tmp / f"{name}.npy", joined.write)
+                self.bytes_written += atomic_write(tmp / f"{name}.npy", joined.write)
             if records:
                 text = "".join(json.dumps(r) + "\n" for r in records)
-                self.bytes_written += _write_file(tmp / RECORDS, lambda fh: fh.write(text.encode()))
+                self.bytes_written += atomic_write(tmp / RECORDS, lambda fh: fh.write(text.encode()))
             _fsync_dir(tmp)
             if folder.exists():  # left by a crash after this rename, before its manifest: not in use
                 shutil.rmtree(folder)
@@ -294,7 +281,7 @@ class MapStore:
         _fsync_dir(self.path)
 
     def _write_manifest(self, manifest: dict) -> None:
-        self.bytes_written += _write_file(self.path / MANIFEST, lambda fh: fh.write(json.dumps(manifest).encode()))
+        self.bytes_written += atomic_write(self.path / MANIFEST, lambda fh: fh.write(json.dumps(manifest).encode()))
         _fsync_dir(self.path)
         self.manifest = manifest
 
@@ -342,8 +329,7 @@ class MapStore:
                 del arrays[name]
         records = [r for c in run for r in self.chunk_records(c)]
         generation = int(self.manifest["generation"]) + 1
-        new = Chunk(f"chunk-{generation:06d}-{run[0].first:07d}-{run[-1].end:07d}", run[0].first, run[-1].end,
-                    run[0].records_first, run[-1].records_end)
+        new = Chunk.new(generation, run[0].first, run[-1].end, run[0].records_first, run[-1].records_end)
         self._write_chunk(new, arrays, records)
         self._write_manifest({**self.manifest, "generation": generation,
                               "chunks": [c.as_json() for c in keep + [new]]})

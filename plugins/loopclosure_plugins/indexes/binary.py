@@ -61,13 +61,8 @@ class InvertedBinaryIndex:
             close = dist[:, 0] <= self.merge_distance
             word_ids[close] = nearest[close, 0]
         fresh = word_ids < 0
-        word_ids[fresh] = np.arange(self._words.ntotal, self._words.ntotal + int(fresh.sum()))
-        self._add_words(word_ids, descriptors)
-
-    def _add_words(self, word_ids: np.ndarray, descriptors: np.ndarray) -> None:
-        """The next image holds ``word_ids``; those from ``ntotal`` on are new, with codes from ``descriptors``."""
-        fresh = word_ids >= self._words.ntotal
         if fresh.any():
+            word_ids[fresh] = np.arange(self._words.ntotal, self._words.ntotal + int(fresh.sum()))
             self._words.add(np.ascontiguousarray(descriptors[fresh]))
             self._postings.new_words(int(fresh.sum()))
         distinct = self._postings.add_image(word_ids)

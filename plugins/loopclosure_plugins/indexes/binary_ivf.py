@@ -156,6 +156,8 @@ class IVFBinaryIndex:
         return dist, nearest
 
     def add(self, image: int, descriptors: np.ndarray) -> None:
+        import faiss
+
         descriptors = self._checked(descriptors)
         self._new_words()
         self._images.append(image)
@@ -166,30 +168,22 @@ class IVFBinaryIndex:
             close = (nearest[:, 0] >= 0) & (dist[:, 0] <= self.merge_distance)
             word_ids[close] = nearest[close, 0]
         fresh = word_ids < 0
-        word_ids[fresh] = np.arange(self._words.ntotal, self._words.ntotal + int(fresh.sum()))
+        ids = np.arange(self._words.ntotal, self._words.ntotal + int(fresh.sum()), dtype=np.int64)
+        word_ids[fresh] = ids
         # each new word goes to its nearest centroid's list, from the assignment already made
-        self._add_words(word_ids, descriptors, lists[fresh, 0])
+        fresh_lists = np.ascontiguousarray(lists[fresh, 0], dtype=np.int64)
+        if ids.size:
+            codes = np.ascontiguousarray(descriptors[fresh])
+            self._words.add_core(ids.size, faiss.swig_ptr(codes), faiss.swig_ptr(ids), faiss.swig_ptr(fresh_lists))
+            self._postings.new_words(ids.size)
+        distinct = self._postings.add_image(word_ids)
+        self._added = {"words": distinct.astype(np.int32), "new_rows": np.flatnonzero(fresh).astype(np.int32),
+                       "lists": fresh_lists.astype(np.int16)}
 
     def _new_words(self) -> None:
         if self._words is None:
             self._words = faiss_ivf(self.quantizer)
             self._words.nprobe = self.nprobe
-
-    def _add_words(self, word_ids: np.ndarray, descriptors: np.ndarray, fresh_lists: np.ndarray) -> None:
-        """The next image holds ``word_ids``; those from ``ntotal`` on are new, with codes from
-        ``descriptors`` placed in ``fresh_lists``."""
-        import faiss
-
-        fresh = word_ids >= self._words.ntotal
-        ids = np.ascontiguousarray(word_ids[fresh], dtype=np.int64)
-        if ids.size:
-            codes = np.ascontiguousarray(descriptors[fresh])
-            lists = np.ascontiguousarray(fresh_lists, dtype=np.int64)
-            self._words.add_core(ids.size, faiss.swig_ptr(codes), faiss.swig_ptr(ids), faiss.swig_ptr(lists))
-            self._postings.new_words(ids.size)
-        distinct = self._postings.add_image(word_ids)
-        self._added = {"words": distinct.astype(np.int32), "new_rows": np.flatnonzero(fresh).astype(np.int32),
-                       "lists": np.asarray(fresh_lists, dtype=np.int16)}
 
     def shrink(self) -> None:
         """Rewrite every list at its exact size and drop the postings' spare capacity.
