@@ -70,6 +70,9 @@ class DetectorConfig(_Section):
     verify_best_scored: bool = Field(
         True, description="also verify the image this frame's own search scores highest, when the filter ranks "
         "another first (HTMap: no)")
+    verify_neighbours: int = Field(
+        1, ge=0, description="when no candidate is a loop but the best reached t_inliers_weak, also verify the "
+        "images this many either side of it (the filter's peak lags a revisit by an image or two); 0: HTMap")
     ransac_threshold: float | None = Field(
         None, gt=0, description="epipolar distance (pixels) for a RANSAC inlier; None: 0.3% of the image "
         "diagonal (1.9 px at 512x384, 0.6 px at 160x120)")

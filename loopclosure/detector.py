@@ -276,7 +276,7 @@ class LoopDetector:
                 self.filter.update(likelihood_from_scores(len(self.filter), scores))
             candidates = self._candidates(scores, expected)
         with _timed(timings, "verification"):
-            loop, candidate, inliers = self._verify(frame, feats, candidates)
+            loop, candidate, inliers = self._verify(frame, feats, candidates, eligible)
         with _timed(timings, "update"):
             location, opened = self._update_map(g, feats, frame, loop_image=candidate if loop else None)
         return FrameResult(
@@ -310,28 +310,29 @@ class LoopDetector:
             chosen += [c for c in by_score if expected[0] <= c <= expected[1]][:1]
         return chosen
 
-    def _verify(self, frame: Frame, feats: Features, candidates: list[int]) -> tuple[LoopClosure | None, int | None, int]:
+    def _verify(self, frame: Frame, feats: Features, candidates: list[int],
+                eligible: int) -> tuple[LoopClosure | None, int | None, int]:
         """Verify the candidates in turn until one is a loop: alone with ``t_inliers`` inliers, or with
-        ``t_inliers_weak`` when the recent frames agree (see ``consistency``)."""
+        ``t_inliers_weak`` when the recent frames agree (see ``consistency``). When none is, and the
+        best reached the weak count, its neighbours are verified as well (``verify_neighbours``)."""
         p = self.params
         threshold = epipolar_threshold(p.ransac_threshold, frame.image.shape)
         # an unknown camera is assumed to be a prior one of the query image's size
         prior = prior_camera(frame.image.shape)
         camera = prior if frame.camera is None else np.asarray(frame.camera, dtype=np.float64)
+        weakest = self.t_inliers if self.consistency is None else self.consistency.weak_inliers
         best: tuple[int, Verification] | None = None
         loop = None
-        weakest = self.t_inliers if self.consistency is None else self.consistency.weak_inliers
-        for rank, image in enumerate(candidates):
+        queue, verified = list(candidates), set()
+        while queue and loop is None:
+            image = queue.pop(0)
+            if image in verified:
+                continue
             # the first candidate's inliers are always counted (the PR curve of a run sweeps t_inliers
             # over them); a further one with fewer matches than a loop needs inliers is not worth a RANSAC
-            other = self.image_cameras[image]
-            geometry = p.geometry
-            if geometry == "auto":
-                geometry = "essential" if frame.camera is not None and other is not None else "fundamental"
-            v = verify_epipolar(feats, self.image_features[image], self.matcher, p.ratio, threshold,
-                                seed=p.seed * 1_000_003 + frame.index, geometry=geometry,
-                                cameras=(camera, prior if other is None else other),
-                                min_matches=weakest if rank else None)
+            v = self._verify_image(frame, feats, image, threshold, camera, prior,
+                                   min_matches=weakest if verified else None)
+            verified.add(image)
             if best is None or v.inliers > best[1].inliers:
                 best = (image, v)
             if (v.inliers >= self.t_inliers if self.consistency is None
@@ -339,12 +340,27 @@ class LoopDetector:
                 best = (image, v)
                 loop = LoopClosure(frame.index, self.frame_ids[image], v.inliers,
                                    float(self.filter.belief[image]), v.query_points, v.match_points)
-                break
+            elif not queue and p.verify_neighbours and best[1].inliers >= weakest:
+                # the same place, seen weakly: the image beside it may be the view that matches
+                near = range(best[0] - p.verify_neighbours, best[0] + p.verify_neighbours + 1)
+                queue = [n for n in near if 0 <= n < eligible and n not in verified]
         if best is None:
             return None, None, 0
         if self.consistency is not None:
             self.consistency.record(frame.index, best[0], best[1].inliers, loop is not None)
         return loop, best[0], best[1].inliers
+
+    def _verify_image(self, frame: Frame, feats: Features, image: int, threshold: float, camera: np.ndarray,
+                      prior: np.ndarray, min_matches: int | None) -> Verification:
+        """The epipolar verification of ``frame`` against the mapped ``image``."""
+        p = self.params
+        other = self.image_cameras[image]
+        geometry = p.geometry
+        if geometry == "auto":
+            geometry = "essential" if frame.camera is not None and other is not None else "fundamental"
+        return verify_epipolar(feats, self.image_features[image], self.matcher, p.ratio, threshold,
+                               seed=p.seed * 1_000_003 + frame.index, geometry=geometry,
+                               cameras=(camera, prior if other is None else other), min_matches=min_matches)
 
     def _eligible(self, frame: Frame) -> int:
         """How many of the mapped images (a prefix: they are in frame order) are old enough to be candidates."""

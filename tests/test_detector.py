@@ -265,3 +265,45 @@ def test_recent_window_default():
     assert resolve_recent_window(None, sequence_length=84) == 10
     assert resolve_recent_window(None, sequence_length=4541) == 300
     assert resolve_recent_window(25, fps=10) == 25
+
+
+def test_a_weak_best_candidate_has_its_neighbours_verified():
+    """A candidate that shares only part of the view is the same place: the image beside it, which shares
+    more, is verified too and closes the loop that the candidate alone could not."""
+    import cv2
+
+    from loopclosure.verify import epipolar_threshold, verify_epipolar
+
+    wall = np.hstack([textured_image(40 + k, (240, 320)) for k in range(4)])
+    crops = [cv2.GaussianBlur(wall[:, x:x + 320], (3, 3), 0) for x in (0, 200, 400, 600)]
+    query = cv2.GaussianBlur(wall[:, 410:730], (3, 3), 0)
+
+    def detector(neighbours: int, strong: int = 1000, weak: int = 999) -> LoopDetector:
+        det = LoopDetector(config(recent_window=0, t_inliers=strong, t_inliers_weak=weak,
+                                  verify_neighbours=neighbours))
+        for crop in crops:
+            det.process(crop)
+        det.consistency.reset()  # the query's weak match has no support from earlier frames
+        return det
+
+    probe = detector(0)
+    feats = probe.features.extract(query)
+    inliers = [verify_epipolar(feats, probe.image_features[k], probe.matcher, 0.8,
+                               epipolar_threshold(None, query.shape)).inliers for k in range(4)]
+    # the image at 200 shares 110 pixels of the query's view, the one at 400 310, the one at 600 130
+    assert inliers[2] > 2 * max(inliers[1], inliers[3]) and inliers[1] >= 20, inliers
+    strong, weak = inliers[2] - 5, inliers[1] - 5
+    frame = Frame(4, query)
+    for neighbours, expected in ((0, None), (1, 2)):
+        det = detector(neighbours, strong, weak)
+        loop, best, _ = det._verify(frame, det.features.extract(query), [1], eligible=4)
+        assert (loop.match if loop else None) == expected, (neighbours, inliers)
+        assert best == (2 if expected else 1)
+    # a best candidate below the weak count is not taken for the same place: nothing more is verified
+    det = detector(1, strong, inliers[1] + 1)
+    loop, best, _ = det._verify(frame, det.features.extract(query), [1], eligible=4)
+    assert loop is None and best == 1
+    # nor is an image not yet old enough to be a candidate
+    det = detector(1, strong, weak)
+    loop, best, _ = det._verify(frame, det.features.extract(query), [1], eligible=2)
+    assert loop is None and best == 1

@@ -103,6 +103,26 @@ def test_mutual_nearest_neighbours_keep_one_pair_per_corner():
     assert sorted(map(tuple, pairs.tolist())) == [(k, k) for k in range(10)]  # the farther copy is dropped
 
 
+@pytest.mark.parametrize("options", [{}, {"ratio_test": True}, {"min_similarity": 0.3}, {"threads": None}])
+def test_mutual_nearest_neighbours_are_those_of_the_definition(options):
+    rng = np.random.default_rng(4)
+    query, train = (rng.normal(size=(n, 16)).astype(np.float32) for n in (300, 200))
+    query /= np.linalg.norm(query, axis=1, keepdims=True)
+    train /= np.linalg.norm(train, axis=1, keepdims=True)
+    s = query.astype(np.float64) @ train.T.astype(np.float64)
+    expected = []
+    for i in range(len(query)):
+        j = int(s[i].argmax())
+        second = np.sort(s[i])[-2]
+        d = lambda x: np.sqrt(2 - 2 * x)
+        if int(s[:, j].argmax()) == i and s[i, j] >= options.get("min_similarity", 0.0) and \
+                (not options.get("ratio_test") or d(s[i, j]) < 0.8 * d(second)):
+            expected.append((i, j))
+    pairs = plugins.create("matcher", "mutual-nn", **options).match(
+        Features(np.zeros((300, 2), np.float32), query), Features(np.zeros((200, 2), np.float32), train), ratio=0.8)
+    assert pairs.dtype == np.int64 and list(map(tuple, pairs.tolist())) == expected and len(expected) >= 5
+
+
 @pytest.mark.parametrize("index", ["float-index", "float-index-flat"])
 def test_float_index_scores_the_image_that_holds_the_query(index):
     rng = np.random.default_rng(2)

@@ -13,6 +13,7 @@ detector:
   consistency: false
   # only the filter's most probable image is verified
   verify_best_scored: false
+  verify_neighbours: 0
   # the fundamental matrix with a fixed 3-pixel threshold; the default scales the threshold with
   # the image and uses the essential matrix where the intrinsics are known
   geometry: fundamental
