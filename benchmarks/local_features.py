@@ -22,11 +22,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 MARGIN = 2
 
 
-def measure(frames: int, seed: int, appearance: float, features: str, work: Path) -> dict:
+def measure(frames: int, seed: int, appearance: float, features: str, work: Path, ahead: bool = False) -> dict:
     from loopclosure.config import load_config
     from loopclosure.datasets import open_source
     from loopclosure.evaluation.runs import evaluate_run, read_run
@@ -35,13 +37,35 @@ def measure(frames: int, seed: int, appearance: float, features: str, work: Path
     source = open_source(f"sim:memory?frames={frames}&seed={seed}&appearance_change={appearance}")
     config = load_config(None, [f"features.name={features}"])
     folder = work / f"a{appearance}-{features}"
-    summary = write_run(run(source, config), config, folder)
+    result = run(source, config, ahead=ahead)
+    summary = write_run(result, config, folder)
     ev = evaluate_run(read_run(folder), source.ground_truth(), margin=MARGIN)
-    return {"appearance_change": appearance, "features": features, "frames": summary["frames"],
+    return {"appearance_change": appearance, "features": features, "ahead": ahead, "frames": summary["frames"],
             "locations": summary["locations"], "loops": summary["loops"], "tp": ev["tp"], "fp": ev["fp"],
             "precision": round(ev["precision"], 4), "recall": round(ev["recall"], 4),
             "per_frame_ms": {k: summary["per_frame_ms"][k] for k in ("median", "p95")},
+            # the run's wall time, the rendering of the world's frames included
+            "wall_ms_per_frame": round(1000 * result.runtime_s / summary["frames"], 1),
             "stage_ms": {k: v["median"] for k, v in summary["stage_ms"].items()}}
+
+
+def wall_time(frames: list, features: str, ahead: bool, threads: int) -> dict:
+    """Per-frame wall time of the default pipeline over frames rendered beforehand (so that drawing
+    the world is not counted): the median interval between two finished frames, and stage medians."""
+    from loopclosure.config import load_config
+    from loopclosure.runner import run
+
+    os.environ["LOOPCLOSURE_TORCH_THREADS"] = str(threads)
+    config = load_config(None, [f"features.name={features}"])
+    done: list[float] = []
+    result = run(frames, config, ahead=ahead, on_frame=lambda *_: done.append(time.perf_counter()))
+    intervals = 1000 * np.diff(done[len(done) // 10:])  # the first tenth warms up
+    own = [r for r in result.frames if not r.skipped]
+    stages = {k: round(float(np.median([r.timings_ms.get(k, 0.0) for r in own])), 1) for k in own[0].timings_ms}
+    return {"features": features, "ahead": ahead, "torch_threads": threads, "frames": len(frames),
+            "wall_ms_per_frame": {"median": round(float(np.median(intervals)), 1),
+                                  "p95": round(float(np.percentile(intervals, 95)), 1)},
+            "stage_ms": stages}
 
 
 def table(rows: list[dict]) -> str:
@@ -55,6 +79,17 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def wall_table(rows: list[dict]) -> str:
+    stages = [s for s in rows[0]["stage_ms"]]
+    lines = ["| features | torch threads | next frame described ahead | wall ms/frame, median | p95 | "
+             + " | ".join(stages) + " |", "|---|---|---|---|---|" + "---|" * len(stages)]
+    for r in rows:
+        lines.append(f"| {r['features']} | {r['torch_threads']} | {'yes' if r['ahead'] else 'no'} | "
+                     f"{r['wall_ms_per_frame']['median']:.1f} | {r['wall_ms_per_frame']['p95']:.1f} | "
+                     + " | ".join(f"{r['stage_ms'].get(s, 0.0):.1f}" for s in stages) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "local_features.json")
@@ -62,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--appearance", type=float, nargs="+", default=[1.0, 3.0])
     ap.add_argument("--features", nargs="+", default=["orb", "xfeat"])
+    ap.add_argument("--timing-frames", type=int, default=1000,
+                    help="frames rendered beforehand for the wall-time rows (0: none)")
     args = ap.parse_args(argv)
     # one thread for torch as for faiss: the figures are per-core costs, and more threads than free
     # cores make torch's OpenMP workers spin (ten times slower per frame on a loaded machine)
@@ -78,12 +115,27 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"appearance {appearance:g} {features:6s} tp {row['tp']:4d} fp {row['fp']:3d} "
                       f"precision {row['precision']:.3f} recall {row['recall']:.3f} "
                       f"{row['per_frame_ms']['median']:.1f} ms/frame", file=sys.stderr, flush=True)
+    timing = []
+    if args.timing_frames:
+        from loopclosure.datasets import open_source
+
+        source = open_source(f"sim:memory?frames={args.timing_frames}&seed={args.seed}")
+        frames = [source[i] for i in range(len(source))]
+        for features in args.features:
+            # one core, then both: the second thread describes the next frame (runner's ``ahead``)
+            for ahead, threads in ((False, 1), (False, 2), (True, 1)):
+                row = wall_time(frames, features, ahead, threads)
+                timing.append(row)
+                print(f"{features:6s} ahead {ahead!s:5s} torch threads {threads}: "
+                      f"{row['wall_ms_per_frame']['median']:.1f} ms/frame (wall, median)", file=sys.stderr, flush=True)
     result = {"benchmark": "local_features", "frames": args.frames, "seed": args.seed, "margin": MARGIN,
-              "machine": platform.processor() or platform.machine(),
+              "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
               "load_average": [round(x, 2) for x in os.getloadavg()],
-              "runtime_s": round(time.perf_counter() - t0, 1), "rows": rows}
+              "runtime_s": round(time.perf_counter() - t0, 1), "rows": rows, "wall_time": timing}
     atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
     print(table(rows))
+    if timing:
+        print(wall_table(timing))
     return 0
 
 

@@ -136,6 +136,8 @@ def run(
     save_map: bool = typer.Option(False, "--save-map", help="write OUT/map.lcmap at the end"),
     batch: int = typer.Option(1, min=1, help="frames whose descriptors and features are computed together "
                               "(faster on a GPU; on this kind of CPU slower per image)"),
+    ahead: bool = typer.Option(False, "--ahead", help="describe the next frames on a second thread while this one "
+                               "is searched (two cores: XFeat's cost overlaps the rest; the same results)"),
 ) -> None:
     """Detect loop closures in an image sequence.
 
@@ -185,7 +187,7 @@ def run(
         on_frame.loops = 0
         try:
             result = run_sequence(frames, cfg, on_frame=on_frame, strict=strict, prior_map=prior_map, batch=batch,
-                                  checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
+                                  ahead=ahead, checkpoint=checkpoint, checkpoint_every=checkpoint_every, resume=resume,
                                   stop=stop.is_set, stop_checkpoint=kept, on_start=on_start)
         except RunInterrupted as stopped:
             interrupted = stopped

@@ -209,6 +209,12 @@ class LoopDetector:
         except Exception:  # e.g. one unreadable image in the batch: each frame alone says which
             return [self._describe(frame) for frame in frames]
 
+    def describe(self, frame: Frame) -> "Described":
+        """One frame's global descriptor and local features (``process(frame, described=...)`` takes
+        them); it reads nothing of the map, so it may run on another thread while a frame is processed."""
+        frame.image = to_uint8(np.asarray(frame.image))
+        return self._describe(frame)
+
     def _describe(self, frame: Frame) -> "Described":
         timings: dict[str, float] = {}
         with _timed(timings, "descriptor"):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -104,12 +105,15 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
         strict: bool = False, prior_map: Path | None = None, checkpoint: Path | None = None,
         checkpoint_every: int = 0, resume: bool = False, detector: LoopDetector | None = None,
         stop: Callable[[], bool] | None = None, stop_checkpoint: Path | None = None,
-        on_start: StartCallback | None = None, batch: int = 1) -> RunResult:
+        on_start: StartCallback | None = None, batch: int = 1, ahead: bool = False) -> RunResult:
     """Run the detector over every frame of ``source``.
 
     With ``batch`` > 1 the frames are read that many at a time and their global descriptors and
     local features computed together (the plugins' batch calls: faster on a GPU; on a CPU a batch
-    is often slower per image), then processed one by one as always.
+    is often slower per image), then processed one by one as always. With ``ahead`` the next
+    frames are read and described on a second thread while the current ones are searched and
+    verified: on two cores a learned feature's cost overlaps the rest of the pipeline (the
+    results are the same; the plugins' describe calls then run on that thread).
 
     Unreadable frames are skipped and recorded. With ``checkpoint``, the whole state is saved
     there every ``checkpoint_every`` frames and at the end; ``resume`` continues from it, and
@@ -155,16 +159,9 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
         on_start(start, total, sum(1 for r in records if r["loop"]))
     if batch < 1:
         raise ValueError("batch must be >= 1")
-    ahead: dict[int, tuple] = {}  # frame -> (frame, described) or (None, the read error)
-    for i in range(start, total):
-        if stop is not None and stop():  # between frames, where the state is whole
-            kept = checkpoint or stop_checkpoint
-            if kept is not None:
-                save(i, kept)
-            raise RunInterrupted(i, total, kept)
-        if i not in ahead:
-            ahead = _read_ahead(source, detector, i, min(total, i + batch), offset, strict)
-        frame, described = ahead.pop(i)
+
+    def process(i: int, frame: Frame | None, described) -> None:
+        """Frame ``i`` of the source through the detector (or recorded as unreadable), then checkpointed."""
         if frame is None:
             exc = described
             result = FrameResult(index=offset + i, location=None, skipped=str(exc))
@@ -177,6 +174,27 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
             on_frame(i + 1, total, result)
         if checkpoint is not None and checkpoint_every and (i + 1) % checkpoint_every == 0 and i + 1 < total:
             save(i + 1)
+
+    read: dict[int, tuple] = {}  # frame -> (frame, described) or (None, the read error)
+    worker = ThreadPoolExecutor(1, thread_name_prefix="describe") if ahead else None
+    pending: Future | None = None  # the worker's next block of frames
+    try:
+        for i in range(start, total):
+            if stop is not None and stop():  # between frames, where the state is whole
+                kept = checkpoint or stop_checkpoint
+                if kept is not None:
+                    save(i, kept)
+                raise RunInterrupted(i, total, kept)
+            if i not in read:
+                end = min(total, i + batch)
+                read = pending.result() if pending is not None else \
+                    _read_ahead(source, detector, i, end, offset, strict, describe=worker is not None)
+                pending = None if worker is None or end >= total else \
+                    worker.submit(_read_ahead, source, detector, end, min(total, end + batch), offset, strict, True)
+            process(i, *read.pop(i))
+    finally:
+        if worker is not None:
+            worker.shutdown(wait=True, cancel_futures=True)
     if checkpoint is not None:
         save(total)
     results = [result_of(r) for r in records]
@@ -186,9 +204,10 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
                      detector.recent_window, detector.t_nn, skipped, session_start)
 
 
-def _read_ahead(source, detector: LoopDetector, first: int, stop: int, offset: int, strict: bool) -> dict[int, tuple]:
-    """Frames [first, stop) read and, for more than one, described together; a frame that cannot be
-    read carries its InputError instead (raised at once with ``strict``)."""
+def _read_ahead(source, detector: LoopDetector, first: int, stop: int, offset: int, strict: bool,
+                describe: bool = False) -> dict[int, tuple]:
+    """Frames [first, stop) read and, for more than one or with ``describe``, described (together);
+    a frame that cannot be read carries its InputError instead (raised at once with ``strict``)."""
     out: dict[int, tuple] = {}
     frames = []
     for i in range(first, stop):
@@ -201,12 +220,13 @@ def _read_ahead(source, detector: LoopDetector, first: int, stop: int, offset: i
             continue
         frame.index = offset + i
         frames.append((i, frame))
-    described = detector.describe_batch([f for _, f in frames]) if len(frames) > 1 else [None] * len(frames)
+    if len(frames) > 1:
+        described = detector.describe_batch([f for _, f in frames])
+    else:
+        described = [detector.describe(f) if describe else None for _, f in frames]
     for (i, frame), d in zip(frames, described):
         out[i] = (frame, d)
     return out
-
-
 def _check_same_config(saved: dict, config: Config, path: Path) -> None:
     """Resuming with other settings would silently mix two runs; name the keys that differ."""
     current = json.loads(config.model_dump_json())

@@ -145,5 +145,9 @@ def test_batches_give_the_results_of_one_frame_at_a_time(float_plugin):
     frames = [Frame(k, image) for k, image in enumerate(images)]
     one = run(frames, config())
     batched = run(frames, config(), batch=5)
-    assert [(r.location, r.loop and r.loop.match, r.candidate_inliers) for r in one.frames] == \
-           [(r.location, r.loop and r.loop.match, r.candidate_inliers) for r in batched.frames]
+    ahead = run(frames, config(), ahead=True)
+    ahead_batched = run(frames, config(), batch=5, ahead=True)
+    def outcome(result):
+        return [(r.location, r.loop and r.loop.match, r.candidate_inliers) for r in result.frames]
+
+    assert outcome(one) == outcome(batched) == outcome(ahead) == outcome(ahead_batched)

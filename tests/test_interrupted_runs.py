@@ -47,7 +47,8 @@ def run_cli(*args: str, sigint_at: int = 0) -> subprocess.CompletedProcess:
                           timeout=300, env=env)
 
 
-def test_ctrl_c_keeps_the_state_and_resume_gives_the_uninterrupted_loops(images, config, tmp_path):
+@pytest.mark.parametrize("reading", [(), ("--ahead",)])
+def test_ctrl_c_keeps_the_state_and_resume_gives_the_uninterrupted_loops(images, config, tmp_path, reading):
     reference = tmp_path / "reference"
     proc = run_cli("run", str(images), "--config", str(config), "--out", str(reference))
     assert proc.returncode == 0, proc.stderr
@@ -55,17 +56,19 @@ def test_ctrl_c_keeps_the_state_and_resume_gives_the_uninterrupted_loops(images,
     assert expected.split("\n")[10:12] == ["0", "1"]  # the run finds the two revisits
 
     out = tmp_path / "run"
-    proc = run_cli("run", str(images), "--config", str(config), "--out", str(out), sigint_at=SIGINT_AT)
+    proc = run_cli("run", str(images), "--config", str(config), "--out", str(out), *reading, sigint_at=SIGINT_AT)
     assert proc.returncode == 130, proc.stderr
     assert "stopping after this frame" in proc.stderr and "Traceback" not in proc.stderr
     said = proc.stderr.strip().splitlines()[-1]
-    assert said == (f"interrupted before frame {SIGINT_AT} of {FRAMES}: the state after {SIGINT_AT} frames is kept "
-                    f"in {out / 'map.lcmap'}; run the same command with --resume to continue from frame {SIGINT_AT}")
+    # with --ahead that descriptor call is made a frame early, while the frame before is processed
+    at = SIGINT_AT - 1 if "--ahead" in reading else SIGINT_AT
+    assert said == (f"interrupted before frame {at} of {FRAMES}: the state after {at} frames is kept "
+                    f"in {out / 'map.lcmap'}; run the same command with --resume to continue from frame {at}")
     assert not (out / "loops.txt").exists()  # no run folder that looks finished
 
-    proc = run_cli("run", str(images), "--config", str(config), "--out", str(out), "--resume")
+    proc = run_cli("run", str(images), "--config", str(config), "--out", str(out), "--resume", *reading)
     assert proc.returncode == 0, proc.stderr
-    assert f"resuming from frame {SIGINT_AT} of {FRAMES} ({out / 'map.lcmap'})" in proc.stderr
+    assert f"resuming from frame {at} of {FRAMES} ({out / 'map.lcmap'})" in proc.stderr
     assert (out / "loops.txt").read_text() == expected
     assert json.loads((out / "summary.json").read_text())["frames"] == FRAMES
 

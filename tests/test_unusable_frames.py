@@ -19,7 +19,8 @@ def cli(capsys, *args: str) -> tuple[int, str]:
     return exc.value.code, capsys.readouterr().err.strip()
 
 
-def test_skipped_unreadable_files_are_named_in_the_summary(tmp_path, capsys):
+@pytest.mark.parametrize("reading", [(), ("--ahead",), ("--ahead", "--batch", "2")])
+def test_skipped_unreadable_files_are_named_in_the_summary(tmp_path, capsys, reading):
     folder = tmp_path / "mixed"
     folder.mkdir()
     for i in range(3):
@@ -27,7 +28,7 @@ def test_skipped_unreadable_files_are_named_in_the_summary(tmp_path, capsys):
     (folder / "3.png").write_text("not an image")
     (folder / "4.jpg").write_bytes(b"")
     cv2.imwrite(str(folder / "5.png"), np.zeros((240, 320), np.uint8))  # readable, but no keypoints
-    code, err = cli(capsys, "run", str(folder), "--out", str(tmp_path / "run"))
+    code, err = cli(capsys, "run", str(folder), "--out", str(tmp_path / "run"), *reading)
     assert code == 0, err
     skipped = json.loads((tmp_path / "run" / "summary.json").read_text())["skipped"]
     assert [(s["index"], s["name"]) for s in skipped] == [(3, "3.png"), (4, "4.jpg"), (5, "5.png")]
