@@ -9,6 +9,12 @@ index and matcher, the features' own inlier thresholds). Level 1 is the world's 
 (exposure, sun and noise drifting over minutes); level 3 triples every swing, so a revisit minutes
 later is seen at a very different exposure, sun angle and noise. Scoring is the drive's own ground
 truth at margin 2; time is the median of each detector stage, one process, one thread.
+
+The wall-time rows run the default pipeline over the first ``--timing-frames`` (1,000) frames of
+the drive at the default light, rendered beforehand so that drawing the world is not counted:
+one core (torch on one thread), torch on two threads, and the runner's ``ahead`` (the next frame
+described on a second thread while this one is searched and verified); the figure is the median
+interval between two finished frames.
 """
 
 from __future__ import annotations
@@ -68,26 +74,27 @@ def wall_time(frames: list, features: str, ahead: bool, threads: int) -> dict:
             "stage_ms": stages}
 
 
-def table(rows: list[dict]) -> str:
+def markdown(columns: list[str], cells, rows: list[dict]) -> str:
+    """A markdown table: ``columns`` then one per detector stage (median ms); ``cells(row)`` fills the first."""
     stages = sorted({s for r in rows for s in r["stage_ms"]})
-    lines = ["| appearance change | features | loops (tp / fp) | precision | recall | ms/frame median | "
-             + " | ".join(stages) + " |", "|---|---|---|---|---|---|" + "---|" * len(stages)]
+    lines = ["| " + " | ".join(columns + stages) + " |", "|" + "---|" * (len(columns) + len(stages))]
     for r in rows:
-        lines.append(f"| {r['appearance_change']:g} | {r['features']} | {r['tp']} / {r['fp']} | {r['precision']:.3f} | "
-                     f"{r['recall']:.3f} | {r['per_frame_ms']['median']:.1f} | "
-                     + " | ".join(f"{r['stage_ms'].get(s, 0.0):.1f}" for s in stages) + " |")
+        lines.append("| " + " | ".join(cells(r) + [f"{r['stage_ms'].get(s, 0.0):.1f}" for s in stages]) + " |")
     return "\n".join(lines) + "\n"
+
+
+def table(rows: list[dict]) -> str:
+    return markdown(["appearance change", "features", "loops (tp / fp)", "precision", "recall", "ms/frame median"],
+                    lambda r: [f"{r['appearance_change']:g}", r["features"], f"{r['tp']} / {r['fp']}",
+                               f"{r['precision']:.3f}", f"{r['recall']:.3f}", f"{r['per_frame_ms']['median']:.1f}"],
+                    rows)
 
 
 def wall_table(rows: list[dict]) -> str:
-    stages = [s for s in rows[0]["stage_ms"]]
-    lines = ["| features | torch threads | next frame described ahead | wall ms/frame, median | p95 | "
-             + " | ".join(stages) + " |", "|---|---|---|---|---|" + "---|" * len(stages)]
-    for r in rows:
-        lines.append(f"| {r['features']} | {r['torch_threads']} | {'yes' if r['ahead'] else 'no'} | "
-                     f"{r['wall_ms_per_frame']['median']:.1f} | {r['wall_ms_per_frame']['p95']:.1f} | "
-                     + " | ".join(f"{r['stage_ms'].get(s, 0.0):.1f}" for s in stages) + " |")
-    return "\n".join(lines) + "\n"
+    return markdown(["features", "torch threads", "next frame described ahead", "wall ms/frame, median", "p95"],
+                    lambda r: [r["features"], str(r["torch_threads"]), "yes" if r["ahead"] else "no",
+                               f"{r['wall_ms_per_frame']['median']:.1f}", f"{r['wall_ms_per_frame']['p95']:.1f}"],
+                    rows)
 
 
 def main(argv: list[str] | None = None) -> int:
