@@ -45,7 +45,7 @@ def write_revisit(root: Path, places: int, size: tuple[int, int] = (240, 320)) -
     ``root/images``, and their ground truth in HTMap's loop file ``root/gt.txt``."""
     import cv2
 
-    from loopclosure.evaluation.groundtruth import GroundTruth, write_loops_txt
+    from loopclosure.groundtruth.loops import GroundTruth, write_loops_txt
 
     images = root / "images"
     images.mkdir()

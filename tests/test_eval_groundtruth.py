@@ -11,9 +11,9 @@ import scipy.io
 import scipy.sparse as sp
 
 from loopclosure.errors import InputError
-from loopclosure.evaluation.groundtruth import (GroundTruth, format_ranges, load_ground_truth, parse_ranges,
-                                                write_loops_csv, write_loops_txt)
-from loopclosure.evaluation.poses import ground_truth_from_poses
+from loopclosure.evaluation.groundtruth import load_ground_truth
+from loopclosure.groundtruth.loops import GroundTruth, format_ranges, parse_ranges, write_loops_csv, write_loops_txt
+from loopclosure.groundtruth.poses import ground_truth_from_poses
 
 # file -> (images, positives below the diagonal, query rows with loops), as the files hold them
 PUBLISHED = {

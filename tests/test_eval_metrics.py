@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from loopclosure.errors import InputError
-from loopclosure.evaluation.groundtruth import GroundTruth
+from loopclosure.groundtruth.loops import GroundTruth
 from loopclosure.evaluation.metrics import (evaluate_loops, false_positive_location_candidates, pr_curve)
 from loopclosure.evaluation.runs import evaluate_run, read_run
 from loopclosure.io import format_loops

@@ -15,7 +15,7 @@ from loopclosure.errors import ConfigError
 from loopclosure.evaluation.analysis import (ContinuitySettings, continuity, cumulative_histogram, distinctiveness,
                                              tsne_embedding)
 from loopclosure.evaluation.grid import AutoRange, GridPoint, auto_t_nn, count_locations, expand_grid, parse_param
-from loopclosure.evaluation.groundtruth import GroundTruth
+from loopclosure.groundtruth.loops import GroundTruth
 from loopclosure.evaluation.oracle import OracleProposer
 from loopclosure.evaluation.sweep import FAILURES_FILE, run_grid_point, run_points, write_report
 

@@ -220,7 +220,7 @@ def test_ground_truth_csv_ranges() -> None:
     text = format_csv([[], [0], [0, 1]], ["a.png", "b.png", "c.png"], LoopCriterion())
     rows = [line for line in text.splitlines() if not line.startswith("#")]
     assert rows == ["img,index,loops", "a.png,0,", "b.png,1,0", "c.png,2,0:1"]
-    from loopclosure.evaluation.groundtruth import parse_ranges
+    from loopclosure.groundtruth.loops import parse_ranges
 
     assert parse_ranges("3:5;9;11:12") == [3, 4, 5, 9, 11, 12]
 

@@ -64,7 +64,7 @@ def test_layout_files(written) -> None:
     csv = (out / "groundtruth" / "loops.csv").read_text()
     assert csv.count("\n") == len(seq) + 4
     # the ground truth is the sequence's own, and says which criterion made it
-    from loopclosure.evaluation.groundtruth import read_loops_txt
+    from loopclosure.groundtruth.loops import read_loops_txt
     from loopclosure.sim.groundtruth import LoopCriterion
 
     crit = LoopCriterion()
@@ -125,7 +125,7 @@ def test_demo_writes_the_run_folder_with_precision_and_recall(tmp_path: Path) ->
     assert saved["frames"] == 240 and "recall" in saved and "precision" in saved
     assert summary["ground_truth_queries"] > 0
     # scored against the view criterion, and the written ground truth is the sequence's
-    from loopclosure.evaluation.groundtruth import read_loops_txt
+    from loopclosure.groundtruth.loops import read_loops_txt
     from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
     from loopclosure.sim.groundtruth import LoopCriterion
 

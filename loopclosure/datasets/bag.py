@@ -69,7 +69,7 @@ class BagSource:
         from scipy.spatial.transform import Rotation
 
         from ..bags.reader import TopicStream
-        from ..evaluation.poses import ground_truth_from_poses
+        from ..groundtruth.poses import ground_truth_from_poses
 
         if not self.gt_topic:
             raise InputError(f"bag:{self.path}: no ground truth: give &gt=/TOPIC (nav_msgs/Odometry)")

@@ -51,7 +51,7 @@ class KittiSequence:
     def ground_truth(self, distance: float = 5.0, angle: float | None = None, exclude: int = 100):
         """Loops from the poses: closer than ``distance`` m, views within ``angle`` degrees,
         more than ``exclude`` frames (of this, possibly subsampled, sequence) apart."""
-        from ..evaluation.poses import ground_truth_from_poses, read_poses
+        from ..groundtruth.poses import ground_truth_from_poses, read_poses
 
         if self.poses_file is None:
             raise InputError(f"{self.root}: no poses file (give kitti:PATH?poses=FILE)")

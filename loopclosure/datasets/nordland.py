@@ -51,7 +51,7 @@ class Nordland:
 
     def ground_truth(self, tolerance: int = 0):
         """Frame k of every later season matches frame k (+- ``tolerance``) of each earlier season."""
-        from ..evaluation.groundtruth import GroundTruth
+        from ..groundtruth.loops import GroundTruth
 
         m, rows, cols = self.per_season, [], []
         for later in range(1, len(self.seasons)):

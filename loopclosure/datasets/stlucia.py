@@ -36,7 +36,7 @@ class StLucia:
 
     def ground_truth(self, distance: float = 10.0, exclude: int = 300):
         """Loops: GPS fixes closer than ``distance`` m and more than ``exclude`` frames apart."""
-        from ..evaluation.poses import ground_truth_from_poses, latlon_to_metres, read_poses
+        from ..groundtruth.poses import ground_truth_from_poses, latlon_to_metres, read_poses
 
         if self.gps_file is None:
             raise InputError(f"{self.root}: no gps.txt/poses.txt (give stlucia:PATH?gps=FILE)")

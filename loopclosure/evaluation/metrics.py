@@ -15,7 +15,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InputError
-from .groundtruth import GroundTruth
+from ..groundtruth.loops import GroundTruth
 
 # PR.m's window is loop_candidate-m : loop_candidate+(m+1) (1-based, inclusive), one wider above
 # than the documented [j - m, j + m]; htmap_window=True reproduces that exactly.

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..types import Frame
-from .groundtruth import GroundTruth
+from ..groundtruth.loops import GroundTruth
 
 
 class OracleProposer:

@@ -16,7 +16,7 @@ import numpy as np
 from ..detector import STAGES
 from ..errors import InputError
 from ..io import parse_loops
-from .groundtruth import GroundTruth
+from ..groundtruth.loops import GroundTruth
 from .metrics import evaluate_loops, false_positive_location_candidates, pr_curve
 
 

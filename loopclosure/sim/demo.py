@@ -56,7 +56,7 @@ def detect_step(ctx: DemoContext) -> dict:
 
 def score_step(ctx: DemoContext) -> dict:
     """Precision and recall of the detected loops against the ground truth of the generated views."""
-    from ..evaluation.groundtruth import GroundTruth
+    from ..groundtruth.loops import GroundTruth
     from ..evaluation.metrics import evaluate_loops
 
     truth = GroundTruth.from_rows(ctx.ground_truth, n=len(ctx.sequence), source="simulated views")

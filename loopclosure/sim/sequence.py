@@ -111,7 +111,7 @@ class SimSequence:
 
     def ground_truth(self, **criterion):
         """The true loops as an evaluation ``GroundTruth``; keywords override ``LoopCriterion``'s fields."""
-        from ..evaluation.groundtruth import GroundTruth
+        from ..groundtruth.loops import GroundTruth
         from ..errors import InputError
 
         try:

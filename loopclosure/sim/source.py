@@ -44,7 +44,7 @@ class WrittenSequence:
 
     def ground_truth(self):
         """The loops written beside the sequence (groundtruth/loops.txt)."""
-        from ..evaluation.groundtruth import read_loops_txt
+        from ..groundtruth.loops import read_loops_txt
 
         return read_loops_txt(self.root / "groundtruth" / "loops.txt")
 

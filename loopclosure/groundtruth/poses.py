@@ -3,7 +3,6 @@ together (distance threshold) looking the same way (angle threshold), and not ju
 
 from __future__ import annotations
 
-import inspect
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +10,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
-from .groundtruth import GroundTruth
+from .loops import GroundTruth
 
 
 def read_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
@@ -77,25 +76,3 @@ def ground_truth_from_pose_file(path: str, distance: float = 5.0, angle: float |
     if latlon:
         positions = latlon_to_metres(positions[:, :2])
     return ground_truth_from_poses(positions, forward, distance, angle, exclude, source=f"poses:{path}")
-
-
-def ground_truth_of_dataset(kind: str, path: str, options: dict) -> GroundTruth:
-    """The ground truth a dataset loader derives itself; options go to the loader or its ``ground_truth``."""
-    from ..datasets import GroundTruthSource, open_source
-
-    source_probe = open_source(f"{kind}:{path}", **_loader_options(kind, options))
-    if not isinstance(source_probe, GroundTruthSource):
-        raise InputError(f"dataset {kind!r} has no ground truth of its own; give a ground-truth file")
-    gt_options = {k: v for k, v in options.items() if k not in _loader_options(kind, options)}
-    try:
-        inspect.signature(source_probe.ground_truth).bind(**gt_options)
-    except TypeError as exc:
-        raise InputError(f"ground truth of {kind!r}: {exc}") from None
-    return source_probe.ground_truth(**gt_options)
-
-
-def _loader_options(kind: str, options: dict) -> dict:
-    from ..datasets import _factory
-
-    accepted = inspect.signature(_factory(kind)).parameters
-    return {k: v for k, v in options.items() if k in accepted}
