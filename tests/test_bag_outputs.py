@@ -65,7 +65,7 @@ def test_sim_command_writes_a_bag(tmp_path):
 def drive_kitti_and_bag(tmp_path_factory):
     """A short drive written twice by ``loopclosure sim``: the KITTI layout and a ROS 1 bag."""
     from loopclosure.sim.bag import write_bag
-    from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
+    from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_WORLD
     from loopclosure.sim.writer import write_sequence
 
     seq = SimSequence(SimConfig(frames=40, seed=1, width=160, height=120, world=DEMO_WORLD, drive=DEMO_DRIVE))

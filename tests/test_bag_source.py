@@ -14,7 +14,7 @@ from bag_helpers import cli, seconds, stamp_ns, write_image_bag, write_times
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory):
     """A generated drive that revisits its streets, as a KITTI layout (camera only)."""
-    from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
+    from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_WORLD
     from loopclosure.sim.sequence import SimConfig, SimSequence
     from loopclosure.sim.writer import write_sequence
 
@@ -126,7 +126,7 @@ def test_ground_truth_from_the_bags_odometry_is_the_kitti_poses(tmp_path):
     """``--gt bag:...&gt=/ground_truth/odometry`` derives the loops as ``kitti:`` does from poses.txt."""
     from loopclosure.evaluation.groundtruth import load_ground_truth
     from loopclosure.sim.bag import write_bag
-    from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
+    from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_WORLD
     from loopclosure.sim.sequence import SimConfig, SimSequence
     from loopclosure.sim.writer import write_sequence
 

@@ -25,12 +25,12 @@ def imported_modules(path: Path) -> set[str]:
 @pytest.mark.parametrize("layer, below", [
     ("groundtruth", ("loopclosure.evaluation", "loopclosure.datasets", "loopclosure.sim")),
     ("datasets", ("loopclosure.evaluation",)),
-    # the demo is the one orchestrator in sim/: it runs the detector on the world and scores it
-    ("sim", ("loopclosure.evaluation",)),
+    ("sim", ("loopclosure.evaluation", "loopclosure.runner", "loopclosure.demo")),
 ])
 def test_a_layer_does_not_import_the_layers_above_it(layer, below):
+    # a layer's commands.py holds its CLI commands: the command line's layer, above every other
     wrong = {f"{path.relative_to(PACKAGE)} imports {m}"
-             for path in (PACKAGE / layer).rglob("*.py") if path.name != "demo.py"
+             for path in (PACKAGE / layer).rglob("*.py") if path.name != "commands.py"
              for m in imported_modules(path) if m.startswith(below)}
     assert not wrong, sorted(wrong)
 

@@ -11,7 +11,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from loopclosure import plugins  # noqa: E402
-from loopclosure.sim.demo import DEMO_SEED  # noqa: E402
+from loopclosure.sim.demo_world import DEMO_SEED  # noqa: E402
 from loopclosure_plugins.descriptors.learned.weights import WEIGHTS_DIR  # noqa: E402
 
 SHIPPED = ["dipvae_r64.pt", "dipvae_r128.pt", "netvlad_lite0.npz"]

@@ -15,7 +15,7 @@ from loopclosure.persistence import load_map, save_map
 
 @pytest.mark.slow
 def test_two_traversals_of_the_synthetic_world_saved_and_loaded_separately(tmp_path):
-    from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
+    from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_WORLD
     from loopclosure.sim.sequence import SimConfig, SimSequence
 
     seq = SimSequence(SimConfig(frames=400, seed=2, width=320, height=240, world=DEMO_WORLD, drive=DEMO_DRIVE))

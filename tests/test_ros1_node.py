@@ -83,7 +83,7 @@ def ros_env(tmp_path):
 @pytest.fixture(scope="module")
 def drive_bag(tmp_path_factory):
     from loopclosure.sim.bag import write_bag
-    from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
+    from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_WORLD
     from loopclosure.sim.sequence import SimConfig, SimSequence
 
     seq = SimSequence(SimConfig(frames=240, seed=1, width=160, height=120, world=DEMO_WORLD, drive=DEMO_DRIVE))

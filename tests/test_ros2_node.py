@@ -26,7 +26,7 @@ def test_ros2_node_publishes_the_loops_of_run(tmp_path):
 
     from loopclosure.datasets import open_source
     from loopclosure.sim.bag import write_bag
-    from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
+    from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_WORLD
     from loopclosure.sim.sequence import SimConfig, SimSequence
     from loopclosure_ros.ros2 import make_node
 

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
+from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_WORLD
 from loopclosure.sim.lidar import Lidar
 from loopclosure.sim.sequence import SimConfig, SimSequence
 from loopclosure_ros.node import LoopNode, NodeSettings

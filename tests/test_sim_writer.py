@@ -115,7 +115,7 @@ def saved_seed(run: Path) -> int:
 
 @pytest.mark.slow
 def test_demo_writes_the_run_folder_with_precision_and_recall(tmp_path: Path) -> None:
-    from loopclosure.sim.demo import run_demo
+    from loopclosure.demo import run_demo
 
     summary = run_demo(tmp_path, frames=240, width=320, height=240, extras=False)
     for name in ("loops.txt", "img2loc.txt", "frames.jsonl", "summary.json", "config.yaml", "trajectory.png",
@@ -126,7 +126,7 @@ def test_demo_writes_the_run_folder_with_precision_and_recall(tmp_path: Path) ->
     assert summary["ground_truth_queries"] > 0
     # scored against the view criterion, and the written ground truth is the sequence's
     from loopclosure.groundtruth.loops import read_loops_txt
-    from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
+    from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_WORLD
     from loopclosure.sim.groundtruth import LoopCriterion
 
     crit = LoopCriterion()

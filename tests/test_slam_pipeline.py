@@ -13,7 +13,7 @@ from loopclosure_slam.outputs import kitti_text, tum_text
 
 @pytest.mark.slow
 def test_pipeline_on_a_short_generated_drive(tmp_path):
-    from loopclosure.sim.demo import DEMO_DRIVE, DEMO_WORLD
+    from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_WORLD
     from loopclosure.sim.sequence import SimConfig, SimSequence
     from loopclosure_slam.pipeline import run_sequence
     from loopclosure_slam.sources import SimSource

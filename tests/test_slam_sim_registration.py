@@ -25,7 +25,7 @@ TOLERANCE_DEG = 0.2
 
 @pytest.fixture(scope="module")
 def demo_drive():
-    from loopclosure.sim.demo import DEMO_DRIVE, DEMO_SEED, DEMO_WORLD
+    from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_SEED, DEMO_WORLD
     from loopclosure.sim.sequence import SimConfig, SimSequence
 
     return SimSequence(SimConfig(frames=400, seed=DEMO_SEED, world=DEMO_WORLD, drive=DEMO_DRIVE))

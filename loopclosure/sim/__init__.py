@@ -2,5 +2,5 @@
 
 ``SimSequence(SimConfig(frames=..., seed=...))`` (in ``sequence``) renders frames on demand and is a
 frame source for the detector; ``writer.write_sequence`` writes the KITTI odometry layout;
-``groundtruth`` derives loop closures from the poses; ``demo.run_demo`` is ``loopclosure demo``.
+``groundtruth`` derives loop closures from the poses; ``loopclosure.demo.run_demo`` (``loopclosure demo``) runs the detector on it.
 """

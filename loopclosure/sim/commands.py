@@ -89,7 +89,7 @@ def register(app: typer.Typer) -> None:
         """
         from ..cli import build_config, console, progress_bar
         from ..io import check_output_folder
-        from . import demo as demo_module
+        from .. import demo as demo_module
 
         check_output_folder(out)
         width, height = parse_size(size)

@@ -13,21 +13,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-from .. import plugins
-from ..config import Config
-from ..io import atomic_write_text
-from . import groundtruth as gt
-from .sequence import SimConfig, SimSequence
-from .trajectory import DriveParams
-from .world import WorldParams
+from . import plugins
+from .config import Config
+from .io import atomic_write_text
+from .sim import groundtruth as gt
+from .sim.demo_world import DEMO_DRIVE, DEMO_FRAMES, DEMO_SEED, DEMO_WORLD
+from .sim.sequence import SimConfig, SimSequence
 
-# A compact town: laps around its blocks take 25-35 s, so revisits come soon after the
-# detector's 20 s window of recent frames. The camera runs at 5 Hz, as many place-recognition
-# datasets do, which keeps the demo to a few hundred frames.
-DEMO_WORLD = WorldParams(blocks_x=3, blocks_y=3, block_min=30.0, block_max=45.0)
-DEMO_DRIVE = DriveParams(fps=5.0, repeat_probability=0.6, transfer_probability=0.2)
-DEMO_FRAMES = 400
-DEMO_SEED = 2
 MARGIN = 0  # the ground truth comes from exact poses and geometry: no tolerance around it
 
 
@@ -48,7 +40,7 @@ DemoStep = Callable[[DemoContext], dict]
 
 def detect_step(ctx: DemoContext) -> dict:
     """Run the detector over the generated frames (rendered as they are needed)."""
-    from ..runner import run
+    from .runner import run
 
     ctx.run = run(ctx.sequence, ctx.config, on_frame=ctx.on_frame)
     return {}
@@ -56,8 +48,8 @@ def detect_step(ctx: DemoContext) -> dict:
 
 def score_step(ctx: DemoContext) -> dict:
     """Precision and recall of the detected loops against the ground truth of the generated views."""
-    from ..groundtruth.loops import GroundTruth
-    from ..evaluation.metrics import evaluate_loops
+    from .groundtruth.loops import GroundTruth
+    from .evaluation.metrics import evaluate_loops
 
     truth = GroundTruth.from_rows(ctx.ground_truth, n=len(ctx.sequence), source="simulated views")
     counts = evaluate_loops(ctx.run.loops(), truth, margin=MARGIN)
@@ -67,7 +59,7 @@ def score_step(ctx: DemoContext) -> dict:
 
 
 def plot_step(ctx: DemoContext) -> dict:
-    from .plot import plot_trajectory
+    from .sim.plot import plot_trajectory
 
     truth = [set(row) for row in ctx.ground_truth]
     loops = [(r.index, r.loop.match, r.loop.match in truth[r.index]) for r in ctx.run.frames if r.loop]
@@ -86,7 +78,7 @@ def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width:
     """Generate the demo drive, run ``steps`` (detect, score, plot), write the run folder into ``out``.
 
     With ``extras``, installed integrations then run their steps (the ``run_demo_extras`` hook)."""
-    from ..runner import write_run
+    from .runner import write_run
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -113,7 +105,7 @@ def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width:
 
 def _write_page(out: Path, summary: dict) -> None:
     """``out/index.html``: the demo's plots with its headline numbers."""
-    from ..evaluation.plots import write_page
+    from .evaluation.plots import write_page
 
     out = Path(out).resolve()  # the figures are linked relative to the page
     facts = [("precision", f"{summary['precision']:.3f}"), ("recall", f"{summary['recall']:.3f}"),
