@@ -1,4 +1,5 @@
-"""The package's layers point one way: ground truth below the datasets and the simulator, both below evaluation."""
+"""The package's layers point one way: ground truth below the datasets and the simulator, both below
+evaluation, which does not reach up to the distributed runners."""
 
 import ast
 from pathlib import Path
@@ -26,6 +27,7 @@ def imported_modules(path: Path) -> set[str]:
     ("groundtruth", ("loopclosure.evaluation", "loopclosure.datasets", "loopclosure.sim")),
     ("datasets", ("loopclosure.evaluation",)),
     ("sim", ("loopclosure.evaluation", "loopclosure.runner", "loopclosure.demo")),
+    ("evaluation", ("loopclosure.distributed",)),
 ])
 def test_a_layer_does_not_import_the_layers_above_it(layer, below):
     # a layer's commands.py holds its CLI commands: the command line's layer, above every other
