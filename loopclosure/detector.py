@@ -320,7 +320,8 @@ class LoopDetector:
                 eligible: int) -> tuple[LoopClosure | None, int | None, int]:
         """Verify the candidates in turn until one is a loop: alone with ``t_inliers`` inliers, or with
         ``t_inliers_weak`` when the recent frames agree (see ``consistency``). When none is, and the
-        best reached the weak count, its neighbours are verified as well (``verify_neighbours``)."""
+        best reached the weak count, its neighbours are verified as well (``verify_neighbours``), and
+        a neighbour's own while each holds more inliers than the best before it."""
         p = self.params
         threshold = epipolar_threshold(p.ransac_threshold, frame.image.shape)
         # an unknown camera is assumed to be a prior one of the query image's size
