@@ -227,6 +227,8 @@ def _read_ahead(source, detector: LoopDetector, first: int, stop: int, offset: i
     for (i, frame), d in zip(frames, described):
         out[i] = (frame, d)
     return out
+
+
 def _check_same_config(saved: dict, config: Config, path: Path) -> None:
     """Resuming with other settings would silently mix two runs; name the keys that differ."""
     current = json.loads(config.model_dump_json())
