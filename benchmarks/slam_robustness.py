@@ -1,11 +1,14 @@
 """Robust back end under false loop closures, in the Vertigo protocol.
 
-Each real pose graph (Vertigo's ring, ringCity, manhattan; gtsam's sphere2500) is spoiled with
-random false loop edges (10 %, 25 %, 50 % of its loop edges): random pairs of poses joined by a
-plausible short measurement with the information of a true loop. Each is solved from the
-odometry initialisation with plain least squares (LM) and with robust loop factors (Huber, Cauchy,
-DCS as M-estimators in LM, and GNC with truncated least squares); the trajectory error is the
-ATE RMSE (rigid alignment) against the dataset's ground truth.
+Each benchmark pose graph (Vertigo's ring, ringCity, manhattan, city10000 and sphere2500) is
+spoiled with random false loop edges (10 %, 25 %, 50 % of its loop edges): random pairs of poses
+joined by a plausible short measurement with the information of a true loop. Each is solved from
+the odometry initialisation with plain least squares (LM), with robust loop factors (Huber,
+Cauchy, DCS as M-estimators in LM, and GNC with truncated least squares started from the Cauchy
+solution) and with the default back end ``pcm`` (pairwise consistency maximisation, then a
+truncated least squares solve); the trajectory error is the ATE RMSE (rigid alignment) against
+the dataset's ground truth, or against the outlier-free solution where a dataset has none (each
+row's ``reference`` says which). ``outlier_free_ate_m`` is LM's error without false loops.
 
     python benchmarks/slam_robustness.py --out benchmarks/results/slam_robustness.json
 """
@@ -20,17 +23,23 @@ from pathlib import Path
 import gtsam
 import numpy as np
 
+from loopclosure_slam.backend import solve_pcm
 from loopclosure_slam.geometry import ate_rmse
 from loopclosure_slam.posegraph import RobustKernel, gnc_optimize, robust_noise
 
 ROOT = Path(__file__).resolve().parents[1]
-VERTIGO = ROOT.parent / "shared" / "data" / "pose_graphs" / "vertigo"
+POSE_GRAPHS = ROOT.parent / "shared" / "data" / "pose_graphs"
+VERTIGO = POSE_GRAPHS / "vertigo"
+SESYNC = POSE_GRAPHS / "sesync"
 OUTLIER_FRACTIONS = (0.0, 0.1, 0.25, 0.5)
-METHODS = ("none", "huber", "cauchy", "dcs", "gnc")
+METHODS = ("none", "huber", "cauchy", "dcs", "gnc", "pcm")
+DATASETS = ("ring", "ringCity", "manhattan", "city10000", "sphere2500")
+OUTLIER_FREE = "outlier-free solution (LM without false loops)"
 
 
-def datasets() -> dict[str, tuple[Path, np.ndarray, bool]]:
-    """name -> (graph file, ground-truth positions, is 3D) for what is present."""
+def datasets() -> dict[str, tuple[Path, np.ndarray | None, bool, str]]:
+    """name -> (graph file, ground-truth positions or None, is 3D, what the reference is) for what
+    is present."""
     found = {}
     for name, graph, gt in [("ring", "ring/originalDataset/ring.g2o", "ring/groundTruth/poses.txt"),
                             ("ringCity", "ringCity/originalDataset/ringCity.g2o", "ringCity/groundTruth/poses.txt"),
@@ -38,13 +47,39 @@ def datasets() -> dict[str, tuple[Path, np.ndarray, bool]]:
                              "manhattan/groundTruth/manhattanOlson3500_nodes_groundTruth.dat")]:
         if (VERTIGO / graph).is_file() and (VERTIGO / gt).is_file():
             rows = np.loadtxt(VERTIGO / gt)
-            found[name] = (VERTIGO / graph, rows[:, -3:-1] if rows.shape[1] == 4 else rows[:, :2], False)
-    sphere = Path(gtsam.findExampleDataFile("sphere2500"))
-    sphere_gt = sphere.with_name("sphere2500_groundtruth.txt")
-    if sphere_gt.is_file():
-        _, values = gtsam.readG2o(str(sphere_gt), True)
-        found["sphere2500"] = (sphere, np.array([values.atPose3(k).translation() for k in range(values.size())]), True)
+            found[name] = (VERTIGO / graph, rows[:, -3:-1] if rows.shape[1] == 4 else rows[:, :2], False,
+                           f"ground truth (vertigo/{gt})")
+    city = _first_file(VERTIGO / "city10000/originalDataset/city10000.g2o", SESYNC / "city10000.g2o")
+    if city is not None:
+        # gtsam ships city10000's ground-truth poses (x y theta per pose) with its iSAM2 example
+        truth = _example_file("ISAM2_GT_city10000.txt")
+        gt = np.loadtxt(truth)[:, :2] if truth is not None else None
+        found["city10000"] = (city, gt, False, "ground truth (gtsam's ISAM2_GT_city10000.txt)" if gt is not None
+                              else OUTLIER_FREE)
+    sphere = _first_file(VERTIGO / "sphere2500/originalDataset/sphere2500.g2o", SESYNC / "sphere2500.g2o")
+    if sphere is not None:
+        # gtsam's sphere2500_groundtruth.txt holds the noise-free edges: chained, they are the poses
+        truth = _example_file("sphere2500_groundtruth.txt")
+        gt = None
+        if truth is not None:
+            graph, _ = gtsam.readG2o(str(truth), True)
+            odometry = [graph.at(i) for i in range(graph.size()) if abs(graph.at(i).keys()[1] - graph.at(i).keys()[0]) == 1]
+            values = odometry_initial(odometry, True)
+            gt = positions(values, values.size(), True)
+        found["sphere2500"] = (sphere, gt, True, "ground truth (gtsam's sphere2500_groundtruth.txt, noise-free "
+                               "edges chained)" if gt is not None else OUTLIER_FREE)
     return found
+
+
+def _first_file(*paths: Path) -> Path | None:
+    return next((p for p in paths if p.is_file()), None)
+
+
+def _example_file(name: str) -> Path | None:
+    try:
+        return Path(gtsam.findExampleDataFile(name))
+    except RuntimeError:  # not shipped with this gtsam
+        return None
 
 
 def load(path: Path, is3d: bool):
@@ -106,6 +141,13 @@ def solve(graph, initial, kernel: str, n_odometry: int) -> gtsam.Values:
     return gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
 
 
+def solve_default(odometry, loops, initial, is3d: bool):
+    """The default back end (``pcm``) on the benchmark's graph: prior, odometry chain, loops."""
+    prior = build([], [], "none", is3d).at(0)
+    chain = sorted(odometry, key=lambda f: min(f.keys()))
+    return solve_pcm([prior], chain, loops, initial, list(range(initial.size())))
+
+
 def positions(values: gtsam.Values, n: int, is3d: bool) -> np.ndarray:
     if is3d:
         return np.array([values.atPose3(k).translation() for k in range(n)])
@@ -115,57 +157,101 @@ def positions(values: gtsam.Values, n: int, is3d: bool) -> np.ndarray:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "slam_robustness.json")
-    ap.add_argument("--datasets", nargs="*", default=None, help="subset of: ring ringCity manhattan sphere2500")
+    ap.add_argument("--datasets", nargs="*", default=None, help=f"subset of: {' '.join(DATASETS)}")
+    ap.add_argument("--methods", nargs="*", default=None, help=f"subset of: {' '.join(METHODS)}")
     ap.add_argument("--seeds", type=int, default=1)
-    ap.add_argument("--gnc-max-nodes", type=int, default=2500,
-                    help="skip GNC on larger graphs (each GNC step is a full LM solve: minutes there)")
+    ap.add_argument("--gnc-max-loops", type=int, default=10000,
+                    help="skip plain GNC on graphs with more loop edges: gtsam's GNC re-solves from its start at "
+                         "every graduation step, over ten minutes per solve on city10000 (the default back end "
+                         "runs on every graph)")
     args = ap.parse_args()
+    methods = [m for m in METHODS if not args.methods or m in args.methods]
     rows = []
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    for name, (path, gt, is3d) in datasets().items():
+    for name, (path, gt, is3d, reference) in datasets().items():
         if args.datasets and name not in args.datasets:
             continue
         odometry, loops = load(path, is3d)
         initial = odometry_initial(odometry, is3d)
         n = initial.size()
-        gt = gt[:n]
+        t0 = time.perf_counter()
+        outlier_free = solve(build(odometry, loops, "none", is3d), initial, "none", len(odometry))
+        outlier_free_seconds = time.perf_counter() - t0
+        ref = gt[:n] if gt is not None else positions(outlier_free, n, is3d)
+        outlier_free_ate = ate_rmse(positions(outlier_free, n, is3d), ref)
         for fraction in OUTLIER_FRACTIONS:
             for seed in range(args.seeds if fraction else 1):
                 spoiled = loops + false_loops(loops, n, fraction, is3d, np.random.default_rng(seed))
-                for kernel in METHODS:
-                    if kernel == "gnc" and n > args.gnc_max_nodes:
+                for kernel in methods:
+                    if kernel == "gnc" and len(loops) > args.gnc_max_loops:
                         continue
+                    extra = {}
                     t0 = time.perf_counter()
-                    values = solve(build(odometry, spoiled, kernel, is3d), initial, kernel, len(odometry))
+                    if kernel == "none" and fraction == 0.0:
+                        values, seconds = outlier_free, outlier_free_seconds
+                    elif kernel == "pcm":
+                        result = solve_default(odometry, spoiled, initial, is3d)
+                        values, seconds = result.values, time.perf_counter() - t0
+                        extra = {"pcm_kept": len(result.pcm_kept), "inliers": len(result.inliers),
+                                 "false_inliers": int(np.sum(result.inliers >= len(loops))),
+                                 "true_inliers": int(np.sum(result.inliers < len(loops))),
+                                 "start_kernel": result.start_kernel,
+                                 "stage_seconds": {k: round(v, 3) for k, v in result.seconds.items()}}
+                    else:
+                        values = solve(build(odometry, spoiled, kernel, is3d), initial, kernel, len(odometry))
+                        seconds = time.perf_counter() - t0
+                    ate = ate_rmse(positions(values, n, is3d), ref)
                     row = {"dataset": name, "nodes": n, "loops": len(loops), "outlier_fraction": fraction,
                            "false_loops": len(spoiled) - len(loops), "seed": seed, "kernel": kernel,
-                           "ate_m": round(ate_rmse(positions(values, n, is3d), gt), 4),
-                           "seconds": round(time.perf_counter() - t0, 3)}
+                           "ate_m": round(ate, 4), "seconds": round(seconds, 3), "reference": reference,
+                           "outlier_free_ate_m": round(outlier_free_ate, 4),
+                           "ratio_to_outlier_free": round(ate / outlier_free_ate, 3) if outlier_free_ate > 0 else None,
+                           **extra}
                     rows.append(row)
                     print(json.dumps(row), flush=True)
                     write(args.out, rows)  # after every solve, so a long run keeps what it measured
     write(args.out, rows)
     print(table(rows))
+    print(default_table(rows))
 
 
 def write(path: Path, rows: list[dict]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps({"protocol": __doc__.strip().splitlines()[0], "rows": rows,
-                               "table": table(rows)}, indent=1) + "\n")
+                               "table": table(rows), "default_table": default_table(rows)}, indent=1) + "\n")
     tmp.replace(path)
 
 
 def table(rows: list[dict]) -> str:
     """Markdown: ATE (m) per dataset and outlier fraction, one column per kernel (mean over seeds)."""
     lines = ["| dataset | false loops | " + " | ".join(METHODS) + " |", "|---|---|" + "---|" * len(METHODS)]
-    keys = sorted({(r["dataset"], r["outlier_fraction"]) for r in rows}, key=lambda k: (k[0], k[1]))
-    for ds, frac in keys:
+    for ds, frac in _row_keys(rows):
         cells = []
         for kernel in METHODS:
             vals = [r["ate_m"] for r in rows if r["dataset"] == ds and r["outlier_fraction"] == frac and r["kernel"] == kernel]
             cells.append(f"{np.mean(vals):.3f}" if vals else "")
         lines.append(f"| {ds} | {int(frac * 100)} % | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def default_table(rows: list[dict]) -> str:
+    """Markdown: the default back end against the outlier-free solution, with its wall time."""
+    lines = ["| dataset | false loops | outlier-free ATE (m) | pcm ATE (m) | ratio | within 1.2x | pcm seconds |",
+             "|---|---|---|---|---|---|---|"]
+    for ds, frac in _row_keys(rows):
+        sel = [r for r in rows if r["dataset"] == ds and r["outlier_fraction"] == frac and r["kernel"] == "pcm"]
+        if not sel:
+            continue
+        free, ate = sel[0]["outlier_free_ate_m"], float(np.mean([r["ate_m"] for r in sel]))
+        ratio = ate / free if free > 0 else float("nan")
+        lines.append(f"| {ds} | {int(frac * 100)} % | {free:.3f} | {ate:.3f} | {ratio:.2f} | "
+                     f"{'yes' if ratio <= 1.2 else 'no'} | {np.mean([r['seconds'] for r in sel]):.1f} |")
+    return "\n".join(lines)
+
+
+def _row_keys(rows: list[dict]) -> list[tuple[str, float]]:
+    order = {name: k for k, name in enumerate(DATASETS)}
+    return sorted({(r["dataset"], r["outlier_fraction"]) for r in rows}, key=lambda k: (order.get(k[0], 99), k[0], k[1]))
 
 
 if __name__ == "__main__":

@@ -107,6 +107,11 @@ def test_command_reports_bad_input_in_one_line(tmp_path, capsys):
         main(["slam", str(tmp_path), "--out", str(tmp_path / "out"), "--kernel", "l1"])
     assert exit_info.value.code == 1
     assert "--kernel" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        main(["slam", str(tmp_path), "--out", str(tmp_path / "out"), "--batch", "fast"])
+    assert exit_info.value.code == 1
+    err = capsys.readouterr().err.strip()
+    assert "--batch" in err and "'fast'" in err and "pcm" in err and len(err.splitlines()) == 1
 
 
 def test_a_dataset_root_with_one_sequence_stands_for_it(tmp_path):

@@ -83,6 +83,24 @@ def test_robust_kernels_resist_false_loops(world, kernel):
     assert ate(robust) < 1.5 * ate(clean) + 0.05  # the robust solution stays near the outlier-free one
 
 
+def test_default_batch_solve_rejects_false_loops_least_squares_accepts(world):
+    """The default batch solve (``pcm``: consistent loops, then truncated least squares) leaves the
+    false loops out where plain least squares bends the trajectory to them."""
+    gt, odo, loops = world
+    rng = np.random.default_rng(2)
+    spoiled = loops + false_loops(rng, len(odo), len(loops) // 2)
+    ate = lambda t: ate_rmse(t[:, :3, 3], gt[:, :3, 3])  # noqa: E731
+    _, clean = solve(odo, loops, "none")
+    _, plain = solve(odo, spoiled, "none")
+    graph, robust = solve(odo, spoiled, "cauchy", method="pcm")
+    assert ate(plain) > 3 * ate(clean)
+    assert ate(robust) < 1.2 * ate(clean) + 0.05
+    assert graph.last_backend.inliers.max() < len(loops)  # no false loop in the final solve
+    assert len(graph.last_backend.inliers) >= 0.8 * len(loops)
+    with pytest.raises(ValueError, match="unknown batch method"):
+        graph.optimize_batch("fast")
+
+
 @pytest.mark.parametrize("name", ["huber", "cauchy", "dcs", "geman_mcclure", "tukey"])
 def test_m_estimators_downweight_large_residuals(name):
     est = m_estimator(name, RobustKernel(name).value)

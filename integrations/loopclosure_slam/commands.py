@@ -9,9 +9,10 @@ import typer
 
 from loopclosure.errors import ConfigError
 
-from .posegraph import KERNELS
+from .posegraph import BATCH_METHODS as SOLVERS
+from .posegraph import DEFAULT_BATCH, KERNELS
 
-BATCH_METHODS = ("lm", "gnc", "none")
+BATCH_METHODS = SOLVERS + ("none",)
 
 
 def slam(
@@ -22,7 +23,8 @@ def slam(
                                        "loops as visualization_msgs/MarkerArray (NAME.bag, NAME.mcap or NAME.db3)"),
     kernel: str = typer.Option("cauchy", help=f"robust kernel of loop factors: {', '.join(KERNELS)}"),
     kernel_param: Optional[float] = typer.Option(None, help="kernel parameter (whitened units) [default per kernel]"),
-    batch: str = typer.Option("lm", help="final batch solve: lm, gnc or none (iSAM2 estimate only)"),
+    batch: str = typer.Option(DEFAULT_BATCH, help="final batch solve: pcm (consistent loops, then truncated least "
+                              "squares), lm, gnc or none (iSAM2 estimate only)"),
     keyframe_distance: float = typer.Option(2.0, help="new keyframe after this travel [m]"),
     keyframe_rotation: float = typer.Option(10.0, help="new keyframe after this turn [deg]"),
     voxel_size: float = typer.Option(1.0, help="voxel size of odometry and loop registration [m]"),

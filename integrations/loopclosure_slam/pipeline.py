@@ -25,7 +25,7 @@ from .geometry import ate_rmse, change_frame, invert, pose_error, relative
 from .kitti import open_sequence
 from .odometry import KeyframePolicy, KeyframeSelector, LidarOdometry, kiss_config
 from .outputs import write_loops, write_plot, write_slam_page, write_trajectories
-from .posegraph import PoseGraph, RobustKernel
+from .posegraph import DEFAULT_BATCH, PoseGraph, RobustKernel
 from .sources import SensorSequence
 
 # Frames this close in travel to the query are not loop candidates (they are odometry's job).
@@ -41,7 +41,7 @@ class SlamParams:
     kernel: str = "cauchy"
     kernel_param: float | None = None
     local_map_keyframes: int = 1
-    batch: str = "lm"  # final batch solve: lm, gnc or none
+    batch: str = DEFAULT_BATCH  # final batch solve: pcm (consistent loops, then TLS), lm, gnc or none
     max_range_m: float = 100.0
     deskew: bool = False
     max_frames: int | None = None
@@ -140,6 +140,14 @@ def _final_solve(graph: PoseGraph, batch: str):
     return graph.optimize_batch(batch)
 
 
+def _backend_summary(graph: PoseGraph) -> dict:
+    """How many loops the ``pcm`` back end kept (absent for the other batch solves)."""
+    result = graph.last_backend
+    if result is None:
+        return {}
+    return {"batch_loops_consistent": len(result.pcm_kept), "batch_loops_inliers": len(result.inliers)}
+
+
 def _to_camera(poses: np.ndarray, T_cam_velo: np.ndarray) -> np.ndarray:
     """LiDAR poses (first scan's frame) -> camera poses in the first camera's frame, like KITTI GT."""
     T_velo_cam = invert(T_cam_velo)
@@ -194,6 +202,7 @@ def _write(out: Path, seq: SensorSequence, state: SlamState, values, params: Sla
         "rejection_reasons": sorted({r.reason.split(" (")[0] for r in state.closer.rejections}),
         "kernel": params.kernel,
         "batch": params.batch,
+        **_backend_summary(graph),
         "per_keyframe": _timing_summary(state.timings),
     }
     if gt is not None:

@@ -2,7 +2,9 @@
 
 Keys are ``X(k)`` for keyframe k. Odometry factors carry a Gaussian noise that grows with the
 motion KISS-ICP measured between the keyframes; loop factors carry the registration's
-information wrapped in a robust kernel (or plain Gaussian ones solved by GNC in batch).
+information wrapped in a robust kernel for iSAM2. The batch solve is the default back end
+(``pcm``: consistent loops, then truncated least squares; see ``backend``), Levenberg-Marquardt
+with the kernels (``lm``) or GNC (``gnc``).
 """
 
 from __future__ import annotations
@@ -28,6 +30,12 @@ ODOMETRY_SIGMA_FLOOR_ROTATION_RAD = np.radians(0.05)
 PRIOR_NOISE = gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)
 
 KERNELS = ("none", "huber", "cauchy", "dcs", "geman_mcclure", "tukey", "gnc")
+BATCH_METHODS = ("pcm", "lm", "gnc")
+DEFAULT_BATCH = "pcm"
+# GNC re-solves every graduation step from its initial values, and begins nearly convex when any
+# residual there is large: dozens of steps. Started from the Cauchy solution each step is near its
+# answer, so a few LM iterations per step do.
+GNC_STEP_MAX_ITERATIONS = 10
 # Kernel parameters on whitened (Mahalanobis) residuals; the usual textbook values.
 DEFAULT_KERNEL_PARAM = {"huber": 1.345, "cauchy": 1.0, "dcs": 1.0, "geman_mcclure": 1.0, "tukey": 4.685}
 
@@ -98,6 +106,7 @@ class PoseGraph:
         self._new_values = gtsam.Values()
         self._loops: list[LoopConstraint] = []
         self.update_seconds: list[tuple[int, float]] = []  # (keyframes in the graph, iSAM2 update time)
+        self.last_backend = None  # the BackendResult of the last ``pcm`` batch solve
 
     def __len__(self) -> int:
         return len(self.odometry)
@@ -165,14 +174,23 @@ class PoseGraph:
         values.insert(self._new_values)
         return values
 
-    def optimize_batch(self, method: str = "lm", max_iterations: int = 100) -> gtsam.Values:
-        """Batch re-solve from the current estimate: ``lm`` (with the loop kernels) or ``gnc``."""
+    def optimize_batch(self, method: str = DEFAULT_BATCH, max_iterations: int = 100) -> gtsam.Values:
+        """Batch re-solve from the current estimate: ``pcm`` (the default back end: consistent loops,
+        then truncated least squares), ``lm`` (with the loop kernels) or ``gnc``."""
+        if method not in BATCH_METHODS:
+            raise ValueError(f"unknown batch method {method!r} (known: {', '.join(BATCH_METHODS)})")
         initial = self.estimate()
+        if method == "pcm":
+            from .backend import BackendParams, solve_pcm  # the back end builds on this module
+
+            odometry = [self.graph.at(i) for i in self.odometry_factor_indices()[1:]]  # [0] is the prior
+            self.last_backend = solve_pcm([self.graph.at(0)], odometry, self._gaussian_loops(), initial,
+                                          [X(k) for k in range(len(self))],
+                                          BackendParams(max_iterations=max_iterations))
+            return self.last_backend.values
         if method == "gnc" or self.kernel.name == "gnc":
             return gnc_optimize(self.gaussian_graph(), initial, known_inliers=self.odometry_factor_indices(),
                                 max_iterations=max_iterations)
-        if method != "lm":
-            raise ValueError(f"unknown batch method {method!r} (known: lm, gnc)")
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(max_iterations)
         return gtsam.LevenbergMarquardtOptimizer(self.graph, initial, params).optimize()
@@ -184,16 +202,15 @@ class PoseGraph:
     def gaussian_graph(self) -> gtsam.NonlinearFactorGraph:
         """The graph with plain Gaussian loop factors (GNC brings its own robustness)."""
         graph = gtsam.NonlinearFactorGraph()
-        loops = iter(self._loops)
+        loops = iter(self._gaussian_loops())
         loop_set = set(self.loop_factor_indices)
         for idx in range(self.graph.size()):
-            if idx in loop_set:
-                c = next(loops)
-                graph.add(gtsam.BetweenFactorPose3(X(c.i), X(c.j), pose3(c.T_i_j),
-                                                   gtsam.noiseModel.Gaussian.Information(c.information)))
-            else:
-                graph.add(self.graph.at(idx))
+            graph.add(next(loops) if idx in loop_set else self.graph.at(idx))
         return graph
+
+    def _gaussian_loops(self) -> list:
+        return [gtsam.BetweenFactorPose3(X(c.i), X(c.j), pose3(c.T_i_j), gtsam.noiseModel.Gaussian.Information(c.information))
+                for c in self._loops]
 
     def trajectory(self, values: gtsam.Values | None = None) -> np.ndarray:
         """K x 4 x 4 poses of the keyframes from ``values`` (default: the iSAM2 estimate)."""
@@ -207,9 +224,21 @@ class PoseGraph:
 
 def gnc_optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, known_inliers: list[int],
                  max_iterations: int = 100) -> gtsam.Values:
-    """Graduated Non-Convexity (truncated least squares) over LM; ``known_inliers`` are never rejected."""
+    """Graduated Non-Convexity (truncated least squares) over LM; ``known_inliers`` are never rejected.
+
+    GNC starts from the Cauchy solution of the same graph (LM, at most ``max_iterations``), and
+    each graduation step runs at most GNC_STEP_MAX_ITERATIONS LM iterations from there."""
+    cauchy = RobustKernel("cauchy")
+    robust = gtsam.NonlinearFactorGraph()
+    inliers = set(known_inliers)
+    for idx in range(graph.size()):
+        f = graph.at(idx)
+        robust.add(f if idx in inliers else type(f)(*f.keys(), f.measured(), robust_noise(f.noiseModel(), cauchy)))
+    lm_params = gtsam.LevenbergMarquardtParams()
+    lm_params.setMaxIterations(max_iterations)
+    start = gtsam.LevenbergMarquardtOptimizer(robust, initial, lm_params).optimize()
     params = gtsam.GncLMParams()
     params.setLossType(gtsam.GncLossType.TLS)
     params.setKnownInliers(known_inliers)
-    params.baseOptimizerParams.setMaxIterations(max_iterations)
-    return gtsam.GncLMOptimizer(graph, initial, params).optimize()
+    params.baseOptimizerParams.setMaxIterations(min(max_iterations, GNC_STEP_MAX_ITERATIONS))
+    return gtsam.GncLMOptimizer(graph, start, params).optimize()
