@@ -17,7 +17,7 @@ from . import plugins
 from .config import Config
 from .io import atomic_write_text
 from .sim import groundtruth as gt
-from .sim.demo_world import DEMO_DRIVE, DEMO_FRAMES, DEMO_SEED, DEMO_WORLD
+from .sim.demo_world import DEMO_DRIVE, DEMO_FRAMES, DEMO_LIDAR, DEMO_SEED, DEMO_WORLD
 from .sim.sequence import SimConfig, SimSequence
 
 MARGIN = 0  # the ground truth comes from exact poses and geometry: no tolerance around it
@@ -83,7 +83,8 @@ def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    sim = SimConfig(frames=frames, seed=seed, width=width, height=height, world=DEMO_WORLD, drive=DEMO_DRIVE)
+    sim = SimConfig(frames=frames, seed=seed, width=width, height=height, world=DEMO_WORLD, drive=DEMO_DRIVE,
+                    lidar=DEMO_LIDAR)
     ctx = DemoContext(out=out, sequence=SimSequence(sim), config=config or Config(), criterion=gt.LoopCriterion(),
                       on_frame=on_frame)
     ctx.ground_truth = ctx.sequence.ground_truth_loops(ctx.criterion)

@@ -12,7 +12,7 @@ from loopclosure.sim.sequence import SimConfig, SimSequence
 from loopclosure.sim.world import WorldParams
 
 SMALL = WorldParams(blocks_x=2, blocks_y=2, block_min=30.0, block_max=40.0)
-SPARSE = Lidar(beams=16, azimuths=256)
+SPARSE = Lidar(model="uniform", beams=16, azimuths=256)
 
 
 def messages(path, topic):

@@ -62,7 +62,7 @@ def test_node_fed_a_bag_in_slam_mode_follows_the_pipeline(tmp_path):
     from loopclosure.sim.bag import write_bag
 
     seq = SimSequence(SimConfig(frames=30, seed=1, width=160, height=120, world=DEMO_WORLD, drive=DEMO_DRIVE,
-                                lidar=Lidar(beams=32, azimuths=512)))
+                                lidar=Lidar(model="uniform", beams=32, azimuths=512)))
     bag = write_bag(seq, tmp_path / "drive.bag", color=False)
     (x, y, z), q = pose_fields(seq.camera_from_lidar)
     settings = NodeSettings(image="/camera/image_raw", info="/camera/camera_info", points="/velodyne_points",
@@ -88,7 +88,7 @@ def test_slam_mode_takes_the_hosts_odometry(tmp_path):
     from loopclosure.sim.bag import stamp_ns
 
     seq = SimSequence(SimConfig(frames=25, seed=1, width=96, height=72, world=DEMO_WORLD, drive=DEMO_DRIVE,
-                                lidar=Lidar(beams=16, azimuths=256)))
+                                lidar=Lidar(model="uniform", beams=16, azimuths=256)))
     m = Messages(get_typestore(Stores.ROS2_JAZZY), ros1=False)
     (x, y, z), q = pose_fields(seq.camera_from_lidar)
     settings = NodeSettings(image="/cam", info="/info", points="/points", odometry="/odom",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,6 +11,8 @@ import pytest
 from loopclosure.sim import textures as tx
 from loopclosure.sim.groundtruth import (LoopCriterion, facade_views, format_csv, format_ranges, loops_from_poses,
                                         loops_from_views, view_overlap)
+from loopclosure.sim.lidar import scan as lidar_scan
+from loopclosure.sim.noise import rng_for
 from loopclosure.sim.sequence import SimConfig, SimSequence
 from loopclosure.sim.world import World, WorldParams
 
@@ -35,7 +38,13 @@ def test_world_is_small_and_seeded() -> None:
 def test_lidar_point_lies_on_the_surface_the_camera_sees(seq: SimSequence) -> None:
     i = 120
     im = seq.image(i)
-    points = seq.scan(i).points[:, :3].astype(np.float64)
+    # a scan taken at the image's instant (a real one is skewed over its revolution, see
+    # test_sim_world); the camera renders the road as the plane under its wheels, the LiDAR
+    # sees the road's camber and kerbs, so depths are compared on what stands on it
+    lidar = replace(seq.lidar, rolling=False)
+    taken = lidar_scan(seq.world, lidar, seq.lidar_pose(i), rng_for(3, 31, i), seq.calibration)
+    standing = ~np.isin(taken.labels, [tx.ROAD])
+    points = taken.points[standing, :3].astype(np.float64)
     # LiDAR points into the camera frame with the calibration (KITTI's Tr), then into the image
     cam = (seq.camera_from_lidar[:3, :3] @ points.T).T + seq.camera_from_lidar[:3, 3]
     in_front = cam[:, 2] > 1.0
@@ -58,7 +67,7 @@ def test_lidar_point_lies_on_the_surface_the_camera_sees(seq: SimSequence) -> No
     assert smooth.sum() > 300
     assert np.median(rel) < 0.01 and np.percentile(rel, 95) < 0.05
     labels = im.labels[v[smooth], u[smooth]]
-    assert np.all(np.isin(labels, [tx.FACADE, tx.WINDOW, tx.DOOR, tx.SIGN, tx.ROAD, tx.SIDEWALK, tx.MARKING]))
+    assert np.all(np.isin(labels, [tx.FACADE, tx.WINDOW, tx.DOOR, tx.SIGN, tx.PROP]))
     assert np.any(np.isin(labels, [tx.FACADE, tx.WINDOW, tx.DOOR, tx.SIGN]))  # walls, not only road
 
 
@@ -82,14 +91,18 @@ def test_poses_are_consistent_with_the_motion(seq: SimSequence) -> None:
     motion = np.stack([np.diff(tr.x), np.diff(tr.y)], axis=1)
     cos = np.sum(heading * motion, axis=1) / np.maximum(step, 1e-9)
     assert np.percentile(cos[step > 0.1], 1) > 0.97
-    # 6-DoF camera pose: rotation proper, optical axis along the heading, mounted at the camera height
+    # 6-DoF camera pose: rotation proper, optical axis along the heading (tilted by the road's
+    # grade), mounted at the camera height above the ground under the wheels
     for i in (0, 150, 399):
         T = seq.camera_pose(i)
         R = T[:3, :3]
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
         assert np.isclose(np.linalg.det(R), 1.0)
-        np.testing.assert_allclose(R[:2, 2], [np.cos(tr.yaw[i]), np.sin(tr.yaw[i])], atol=1e-12)
-        assert np.isclose(T[2, 3], seq.camera.mount_height)
+        axis = R[:2, 2] / np.linalg.norm(R[:2, 2])
+        np.testing.assert_allclose(axis, [np.cos(tr.yaw[i]), np.sin(tr.yaw[i])], atol=1e-9)
+        assert abs(R[2, 2]) < np.sin(np.radians(5))  # a road's grade, not a ramp
+        wheels = seq.world.ground.vehicle(tr.x[i], tr.y[i], tr.yaw[i])[0]
+        assert abs(T[2, 3] - wheels - seq.camera.mount_height) < 0.05
 
 
 def test_route_revisits_streets_in_both_directions() -> None:

@@ -1,8 +1,8 @@
 """Loop registration against the synthetic world's exact poses, and its degenerate cases.
 
-The generated town has perfectly flat ground, so two scans' ground returns form the same rings
-around each sensor: a point-to-point ICP between them locks onto zero translation whatever the
-truth. These tests pin the point-to-plane refinement that frees the registration from that
+The generated town's roads are near-planar over a scan's reach, so two scans' ground returns
+form nearly the same rings around each sensor: a point-to-point ICP between them is pulled
+towards zero translation whatever the truth. These tests pin the point-to-plane refinement that frees the registration from that
 lock, the planarity test on target normals, and the rejection of a registration that the
 scene leaves ambiguous (a street of parallel facades).
 """
@@ -28,7 +28,11 @@ def demo_drive():
     from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_SEED, DEMO_WORLD
     from loopclosure.sim.sequence import SimConfig, SimSequence
 
-    return SimSequence(SimConfig(frames=400, seed=DEMO_SEED, world=DEMO_WORLD, drive=DEMO_DRIVE))
+    from loopclosure.sim.lidar import Lidar
+
+    # scans taken at an instant: what a deskewed scan would be with its motion known exactly
+    return SimSequence(SimConfig(frames=400, seed=DEMO_SEED, world=DEMO_WORLD, drive=DEMO_DRIVE,
+                                 lidar=Lidar(rolling=False)))
 
 
 def _scan(seq, f):
@@ -53,15 +57,28 @@ def test_revisit_recovers_the_true_relative_pose_from_a_zero_translation_seed(de
     assert np.all(np.abs(E[:3, 3]) < 3 * sigma[3:])
 
 
-def test_kiss_stages_alone_are_ring_locked(demo_drive):
-    """The reason for the refinement: KISS-ICP's point-to-point stages end near zero translation."""
+def test_kiss_stages_alone_are_ring_locked_on_a_plane(demo_drive):
+    """The reason for the refinement: on a perfectly flat ground KISS-ICP's point-to-point stages
+    end near zero translation; the world's cambered, kerbed ground frees them, the refinement
+    holds either way."""
+    from dataclasses import replace
+
+    from loopclosure.sim.ground import GroundParams
+    from loopclosure.sim.sequence import SimSequence
+
+    flat_ground = GroundParams(relief=0.0, camber=0.0, kerb=0.0, sidewalk_slope=0.0, roughness=0.0)
+    config = demo_drive.config
+    flat = SimSequence(replace(config, world=replace(config.world, ground=flat_ground)))
     fi, fj = REVISITS[0]
-    truth = relative(demo_drive.lidar_pose(fi), demo_drive.lidar_pose(fj))
     reg = ScanRegistration()
-    T = make_pose(truth[:3, :3])
-    for voxel, kernel in reg.params.stages_m:
-        T = reg._align(_scan(demo_drive, fi), _scan(demo_drive, fj), T, voxel, kernel)
-    assert pose_error(T, truth)[0] > 0.5
+    for seq, locked in ((flat, True), (demo_drive, False)):
+        truth = relative(seq.lidar_pose(fi), seq.lidar_pose(fj))
+        T = make_pose(truth[:3, :3])
+        for voxel, kernel in reg.params.stages_m:
+            T = reg._align(_scan(seq, fi), _scan(seq, fj), T, voxel, kernel)
+        assert (pose_error(T, truth)[0] > 0.5) == locked
+        refined = reg.register(_scan(seq, fi), _scan(seq, fj), make_pose(truth[:3, :3]))
+        assert pose_error(refined.T, truth)[0] < TOLERANCE_M
 
 
 def test_a_line_of_points_has_no_plane_and_a_facade_does():

@@ -55,6 +55,10 @@ class LoopCloserOptions:
     registration: RegistrationParams = field(default_factory=RegistrationParams)
     local_map_keyframes: int = 1
     recent_window: int | None = None  # keyframes too recent to close a loop with; None: the detector's rule
+    # A revisit is detected at nearly every keyframe along it; one constraint every few keyframes
+    # holds the graph as well, so a loop that continues the last accepted one (query and match
+    # both within this many keyframe ids of it) is reported but not registered. 0: register all.
+    loop_spacing_keyframes: int = 3
 
 
 class LoopCloser:
@@ -79,6 +83,7 @@ class LoopCloser:
         self._order: list[int] = []
         self.constraints: list[LoopConstraint] = []
         self.rejections: list[Rejection] = []
+        self.continuing = 0  # loops detected along an accepted one's revisit and not registered
 
     def add_keyframe(self, id: int, image: np.ndarray, pose: np.ndarray | None = None,
                      scan: np.ndarray | None = None) -> LoopResult:
@@ -96,6 +101,9 @@ class LoopCloser:
         timings = {"detection": (time.perf_counter() - t0) * 1000.0, "registration": 0.0}
         if detection.loop is None:
             return LoopResult(detection, timings_ms=timings)
+        if self._continues_last_loop(detection.loop.query, detection.loop.match):
+            self.continuing += 1
+            return LoopResult(detection, timings_ms=timings)
         t0 = time.perf_counter()
         outcome = self.constraint_for(detection)
         timings["registration"] = (time.perf_counter() - t0) * 1000.0
@@ -104,6 +112,13 @@ class LoopCloser:
             return LoopResult(detection, constraint=outcome, timings_ms=timings)
         self.rejections.append(outcome)
         return LoopResult(detection, rejection=outcome, timings_ms=timings)
+
+    def _continues_last_loop(self, j: int, i: int) -> bool:
+        n = self.options.loop_spacing_keyframes
+        if n <= 0 or not self.constraints:
+            return False
+        last = self.constraints[-1]
+        return j - last.j < n and abs(i - last.i) < n
 
     def constraint_for(self, detection: FrameResult) -> LoopConstraint | Rejection:
         """Turn the detector's verified loop into a constraint T_i_j (i = matched, j = query)."""

@@ -43,6 +43,9 @@ class BagSensors:
         self.image_topic, self.points_topic = image, points
         self._pairs = nearest(self.images.times_ns, self.scans.times_ns)
         self.times = self.scans.times_ns * 1e-9
+        # clouds that stamp their points are raw revolutions (drivers that deskew drop the stamps);
+        # the pipeline then deskews them with times from each point's azimuth
+        self.skewed_scans = decode.has_point_times(self.scans.message(0)[1])
         self.K = self._intrinsics(info)
         image_frame = self.images.message(0)[1].header.frame_id
         cloud_frame = self.scans.message(0)[1].header.frame_id

@@ -98,3 +98,35 @@ def ate_rmse(estimate: np.ndarray, reference: np.ndarray, correct_scale: bool = 
     else:
         aligned = transform_points(align_rigid(estimate, reference), estimate)
     return float(np.sqrt(np.mean(np.sum((aligned - reference) ** 2, axis=1))))
+
+
+KITTI_SEGMENTS_M = (100, 200, 300, 400, 500, 600, 700, 800)
+
+
+def relative_drift(estimate: np.ndarray, reference: np.ndarray, lengths=KITTI_SEGMENTS_M,
+                   step: int = 10) -> dict:
+    """Odometry drift as the KITTI odometry benchmark scores it: for every ``step``-th first pose
+    and every segment length, the translation and rotation error of the estimated motion over the
+    segment, per metre of segment. Returns the means (``translation_pct``: percent of the distance,
+    ``rotation_deg_per_100m``) and the segment lengths that fitted in the drive.
+
+    ``estimate`` and ``reference`` are N x 4 x 4 poses of the same frames (any world frames)."""
+    estimate = np.asarray(estimate, dtype=np.float64)
+    reference = np.asarray(reference, dtype=np.float64)
+    if estimate.shape != reference.shape or estimate.ndim != 3:
+        raise ValueError(f"trajectories differ in shape: {estimate.shape} vs {reference.shape}")
+    driven = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(reference[:, :3, 3], axis=0), axis=1))])
+    t_err, r_err, used = [], [], set()
+    for first in range(0, len(reference), step):
+        for length in lengths:
+            last = int(np.searchsorted(driven, driven[first] + length))
+            if last >= len(reference):
+                continue
+            E = invert(relative(reference[first], reference[last])) @ relative(estimate[first], estimate[last])
+            t_err.append(float(np.linalg.norm(E[:3, 3])) / length)
+            r_err.append(rotation_angle_deg(E[:3, :3]) / length)
+            used.add(length)
+    if not t_err:
+        raise ValueError(f"the drive ({driven[-1]:.0f} m) is shorter than the shortest segment ({min(lengths)} m)")
+    return {"translation_pct": 100.0 * float(np.mean(t_err)), "rotation_deg_per_100m": 100.0 * float(np.mean(r_err)),
+            "segments_m": sorted(used), "segments": len(t_err), "distance_m": float(driven[-1])}

@@ -35,6 +35,9 @@ class KittiSequence:
     times: np.ndarray | None
     gt_poses: np.ndarray | None  # N x 4 x 4 camera poses in the first camera's frame
     poses_file: Path | None
+    # KITTI's odometry scans are motion-compensated; a generated sequence's world.json says
+    # whether its scans were taken over a moving revolution
+    skewed_scans: bool = False
 
     @property
     def name(self) -> str:
@@ -125,4 +128,19 @@ def open_sequence(root: str | Path) -> KittiSequence:
         raise InputError(f"{poses_file}: {len(gt)} poses for {len(scans)} scans")
     if gt is not None and image_dir.name == "image_2":
         gt = np.stack([T_cam_cam0 @ T @ np.linalg.inv(T_cam_cam0) for T in gt])  # cam0 poses -> cam2 poses
-    return KittiSequence(root, image_dir, images, scans, K, T_cam_velo, times, gt, poses_file)
+    return KittiSequence(root, image_dir, images, scans, K, T_cam_velo, times, gt, poses_file, _skewed(root))
+
+
+def _skewed(root: Path) -> bool:
+    """Whether the world.json of a ``loopclosure sim`` folder (two levels up) says its LiDAR spun
+    while it moved."""
+    import json
+
+    meta = root.parent.parent / "world.json"
+    if not meta.is_file():
+        return False
+    try:
+        lidar = json.loads(meta.read_text())["config"]["lidar"]
+    except (ValueError, KeyError, TypeError):
+        raise InputError(f"{meta}: not the world.json of a generated sequence") from None
+    return bool(lidar.get("rolling", False))

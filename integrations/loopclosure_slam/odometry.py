@@ -43,6 +43,12 @@ def kiss_config(max_range: float = 100.0, min_range: float = 0.0, deskew: bool =
     return config
 
 
+def azimuth_times(points: np.ndarray) -> np.ndarray:
+    """Each point's time within its revolution, 0 to 1, from its azimuth: a head spinning clockwise
+    from straight behind, the convention KISS-ICP applies to raw Velodyne scans (kitti_raw)."""
+    return 0.5 * (1.0 - np.arctan2(points[:, 1], points[:, 0]) / np.pi)
+
+
 class LidarOdometry:
     """KISS-ICP frame-to-map odometry; ``step`` returns the pose of each new scan."""
 
@@ -51,10 +57,22 @@ class LidarOdometry:
         self._icp = KissICP(self.config)
 
     def step(self, points: np.ndarray, timestamps: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Register one scan; return (its 4x4 pose, the deskewed scan in the sensor frame)."""
+        """Register one scan; return (its 4x4 pose, the deskewed scan in the sensor frame).
+
+        With deskewing on and no ``timestamps``, each point's time comes from its azimuth. KISS-ICP
+        deskews a scan with the motion predicted from the frames before it; the scan returned here
+        is deskewed again with the motion just estimated over its own revolution, which is what
+        loop registration gets (the difference is the acceleration over one frame)."""
         points = np.ascontiguousarray(points, dtype=np.float64)
-        stamps = np.zeros(len(points)) if timestamps is None else np.asarray(timestamps, np.float64)
+        if timestamps is not None:
+            stamps = np.asarray(timestamps, np.float64)
+        elif self.config.data.deskew:
+            stamps = azimuth_times(points)
+        else:
+            stamps = np.zeros(len(points))
         frame, _ = self._icp.register_frame(points, stamps)
+        if self.config.data.deskew:
+            frame = self._icp.preprocessor.preprocess(points, stamps, self._icp.last_delta)
         return self._icp.last_pose.copy(), np.asarray(frame)
 
 

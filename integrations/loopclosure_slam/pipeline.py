@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -43,7 +43,7 @@ class SlamParams:
     local_map_keyframes: int = 1
     batch: str = DEFAULT_BATCH  # final batch solve: pcm (consistent loops, then TLS), lm, gnc or none
     max_range_m: float = 100.0
-    deskew: bool = False
+    deskew: bool | None = None  # motion-compensate each scan; None: where the source's scans are skewed
     max_frames: int | None = None
 
 
@@ -67,6 +67,8 @@ def run_sequence(seq: SensorSequence, out: str | Path, params: SlamParams | None
                  config: Config | None = None, on_frame: Callable[[int, int, dict], None] | None = None) -> SlamResult:
     """Run the pipeline on any sensor sequence (KITTI folder, bag, in-memory simulation) into ``out``."""
     params = params or SlamParams()
+    if params.deskew is None:
+        params = replace(params, deskew=bool(seq.skewed_scans))
     config = config or Config()
     out = Path(out)
     n_frames = len(seq) if params.max_frames is None else min(len(seq), params.max_frames)
@@ -87,7 +89,7 @@ class SlamState:
     def __init__(self, K: np.ndarray, T_cam_velo: np.ndarray, params: SlamParams, config: Config) -> None:
         self.params = params
         self.T_cam_velo = np.asarray(T_cam_velo, dtype=np.float64)
-        self.odometry = LidarOdometry(kiss_config(max_range=params.max_range_m, deskew=params.deskew,
+        self.odometry = LidarOdometry(kiss_config(max_range=params.max_range_m, deskew=bool(params.deskew),
                                                   voxel_size=params.registration.voxel_size))
         self.selector = KeyframeSelector(params.keyframes)
         recent = max(10, int(round(RECENT_TRAVEL_M / params.keyframes.distance_m)))
@@ -196,7 +198,8 @@ def _write(out: Path, seq: SensorSequence, state: SlamState, values, params: Sla
         "source": str(seq.root),
         "frames": state.frames_processed,
         "keyframes": len(graph),
-        "loops_detected": len(state.closer.constraints) + len(state.closer.rejections),
+        "loops_detected": len(state.closer.constraints) + len(state.closer.rejections) + state.closer.continuing,
+        "loops_continuing": state.closer.continuing,  # along an accepted loop's revisit: not registered
         "loops_accepted": len(state.closer.constraints),
         "loops_rejected": len(state.closer.rejections),
         "rejection_reasons": sorted({r.reason.split(" (")[0] for r in state.closer.rejections}),

@@ -18,6 +18,7 @@ class SensorSequence(Protocol):
     T_cam_velo: np.ndarray  # 4x4: LiDAR coordinates -> camera coordinates
     times: np.ndarray | None
     gt_poses: np.ndarray | None  # N x 4 x 4 camera poses in the first camera's frame
+    skewed_scans: bool  # each scan was taken over a revolution while moving (not motion-compensated)
 
     @property
     def root(self) -> Path | str: ...
@@ -39,6 +40,7 @@ class SimSource:
         self.K = np.asarray(sim.camera.K, dtype=np.float64)
         self.T_cam_velo = np.asarray(sim.camera_from_lidar, dtype=np.float64)
         self.times = np.asarray(sim.trajectory.t, dtype=np.float64)
+        self.skewed_scans = sim.lidar.rolling
         first_inv = np.linalg.inv(sim.camera_pose(0))
         self.gt_poses = np.stack([first_inv @ sim.camera_pose(i) for i in range(len(sim))])
 

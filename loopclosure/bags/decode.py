@@ -101,6 +101,15 @@ def camera_matrix(msg) -> np.ndarray | None:
     return None if not np.any(K) or K[0, 0] <= 0 or K[1, 1] <= 0 else K
 
 
+# Per-point time fields of the common drivers (Velodyne: time, Ouster: t, Hesai/Livox: timestamp)
+POINT_TIME_FIELDS = ("time", "t", "timestamp")
+
+
+def has_point_times(msg) -> bool:
+    """Whether a ``PointCloud2`` stamps each point: a raw scan from a spinning sensor, not yet deskewed."""
+    return any(f.name in POINT_TIME_FIELDS for f in msg.fields)
+
+
 def point_cloud(msg, where: str) -> np.ndarray:
     """The ``x, y, z`` (and ``intensity`` where present, else 0) of a ``PointCloud2`` as N x 4 float64;
     points with a non-finite coordinate are dropped."""

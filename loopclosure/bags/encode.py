@@ -58,9 +58,10 @@ class Messages:
             binning_x=0, binning_y=0, roi=roi, **matrices)
 
     def point_cloud(self, ns: int, frame_id: str, points: np.ndarray, dtype=np.float32):
-        """An unorganised ``sensor_msgs/PointCloud2`` with x, y, z and, for N x 4 points, intensity."""
+        """An unorganised ``sensor_msgs/PointCloud2`` with x, y, z and, for N x 4 points, intensity
+        (N x 5: and ``time``, seconds since the scan's first point, as the Velodyne driver writes)."""
         points = np.asarray(points)
-        names = ["x", "y", "z", "intensity"][: points.shape[1]]
+        names = ["x", "y", "z", "intensity", "time"][: points.shape[1]]
         size = np.dtype(dtype).itemsize
         datatype = 7 if size == 4 else 8
         field = self.t["sensor_msgs/msg/PointField"]

@@ -18,6 +18,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from ..bags.writer import BagWriter
 from .sequence import SimSequence
 
@@ -54,10 +56,18 @@ def write_bag(seq: SimSequence, path: str | Path, color: bool = True, lidar: boo
                 bag.write(COLOR_TOPIC, m.image(ns, "camera", im.color), ns)
             bag.write(INFO_TOPIC, m.camera_info(ns, "camera", K, w, h), ns)
             if lidar:
-                bag.write(POINTS_TOPIC, m.point_cloud(ns, "velodyne", seq.scan(i).points), ns)
+                bag.write(POINTS_TOPIC, m.point_cloud(ns, "velodyne", _stamped(seq.scan(i), seq.fps)), ns)
             body = seq.body_pose(i)
             bag.write(ODOMETRY_TOPIC, m.odometry(ns, "map", "base_link", body), ns)
             bag.write("/tf", m.tf([m.transform(ns, "map", "base_link", body)]), ns)
             if on_progress:
                 on_progress(i + 1, len(seq))
     return Path(path)
+
+
+def _stamped(scan, fps: float) -> np.ndarray:
+    """A scan's points with each one's time since its revolution began (seconds), where it was
+    taken over one (a revolution per frame)."""
+    if scan.times is None:
+        return scan.points
+    return np.column_stack([scan.points, (scan.times / fps).astype(np.float32)])

@@ -15,6 +15,7 @@ import numpy as np
 
 from . import textures as tx
 from .noise import fractal_image, rng_for, value_noise
+from .props import CAR, PROP_RANGE_M
 from .raycast import cast
 from .world import FRONT, World
 
@@ -123,6 +124,7 @@ def render(world: World, bank: TextureBank, camera: Camera, x: float, y: float, 
     _ground(world, bank, camera, x, y, theta, ray_scale, yn[horizon:], gray[horizon:], labels[horizon:],
             depth[horizon:], tint[horizon:] if tint is not None else None)
     _walls(world, bank, camera, hits, z_wall, yn, lighting, gray, labels, depth, tint)
+    _props(world, camera, x, y, yaw, theta, ray_scale, hits.distance, yn, lighting, gray, labels, depth, tint)
 
     out = gray * np.float32(lighting.gain) + np.float32(lighting.offset)
     if rng is not None and lighting.noise > 0:
@@ -175,6 +177,49 @@ def _walls(world: World, bank: TextureBank, camera: Camera, hits, z_wall: np.nda
         np.copyto(depth[top:bottom, a:b], np.broadcast_to(z[None, :], mask.shape), where=mask)
         if tint is not None:
             np.copyto(tint[top:bottom, a:b], np.array(tex.tint, np.float32), where=mask[:, :, None])
+
+
+# grey level and colour of each kind of street furniture (props.POLE, TRUNK, CANOPY, CAR)
+PROP_GREY = np.array([95.0, 70.0, 85.0, 120.0], np.float32)
+PROP_TINT = np.array([(1.0, 1.0, 1.0), (0.8, 0.9, 1.1), (0.7, 1.15, 0.75), (1.0, 1.0, 1.0)], np.float32)
+
+
+def _props(world: World, camera: Camera, x: float, y: float, yaw: float, theta: np.ndarray, ray_scale: np.ndarray,
+           wall_distance: np.ndarray, yn: np.ndarray, lighting: Lighting, gray: np.ndarray, labels: np.ndarray,
+           depth: np.ndarray, tint: np.ndarray | None) -> None:
+    """Street furniture in front of the walls: each column shows the nearest prop's vertical extent,
+    flat-shaded by its kind and its face's angle to the sun, with a per-object brightness."""
+    hits = cast(world.props, np.array([x, y]), theta, PROP_RANGE_M, np.array([np.cos(yaw), np.sin(yaw)]))
+    front = (hits.wall >= 0) & (hits.distance < wall_distance)
+    if not front.any():
+        return
+    cols = np.flatnonzero(front)
+    wall = hits.wall[cols]
+    z = (hits.distance[cols] / ray_scale[cols]).astype(np.float32)
+    h = np.float32(camera.mount_height)
+    hz = h - yn[:, None] * z[None, :]  # height above the road of each row, at the prop's depth
+    mask = (hz >= world.props.base[wall][None, :]) & (hz <= world.props.height[wall][None, :])
+    kind = world.props.face[wall]
+    d = world.props.p1[wall] - world.props.p0[wall]
+    sun = 0.75 + 0.35 * np.maximum(0.0, np.cos(np.arctan2(-d[:, 0], d[:, 1]) - lighting.sun_azimuth))
+    own = 0.85 + 0.3 * ((world.props.building[wall] * 2654435761) % 997) / 997.0
+    value = (PROP_GREY[kind] * sun * own).astype(np.float32)
+    # a car's windows are darker than its body
+    glass = (kind == CAR)[None, :] & (hz > 0.95)
+    shade = np.where(glass, np.float32(0.45), np.float32(1.0)) * value[None, :]
+    sub_gray = gray[:, cols]
+    np.copyto(sub_gray, shade, where=mask)
+    gray[:, cols] = sub_gray
+    sub_labels = labels[:, cols]
+    np.copyto(sub_labels, np.uint8(tx.PROP), where=mask)
+    labels[:, cols] = sub_labels
+    sub_depth = depth[:, cols]
+    np.copyto(sub_depth, np.broadcast_to(z[None, :], mask.shape), where=mask)
+    depth[:, cols] = sub_depth
+    if tint is not None:
+        sub_tint = tint[:, cols]
+        np.copyto(sub_tint, np.broadcast_to(PROP_TINT[kind][None], sub_tint.shape), where=mask[:, :, None])
+        tint[:, cols] = sub_tint
 
 
 def _sky(world: World, theta: np.ndarray, yn: np.ndarray, gray: np.ndarray, labels: np.ndarray,

@@ -12,10 +12,11 @@ import numpy as np
 
 from ..types import Frame
 from .groundtruth import FacadeViews, LoopCriterion, facade_views, loops_from_views
-from .lidar import Lidar, Scan, scan
+from .lidar import Calibration, Lidar, Scan, scan
 from .noise import rng_for
 from .render import Camera, CameraImage, Lighting, TextureBank, render
 from .trajectory import DriveParams, Trajectory, drive
+from .ground import GroundParams
 from .world import World, WorldParams
 
 # vehicle body frame: x forward, y left, z up, origin on the road below the camera
@@ -42,7 +43,9 @@ class SimConfig:
     @classmethod
     def from_dict(cls, data: dict) -> "SimConfig":
         data = dict(data)
-        return cls(world=WorldParams(**data.pop("world", {})), drive=DriveParams(**data.pop("drive", {})),
+        world = dict(data.pop("world", {}))
+        world["ground"] = GroundParams(**world.get("ground", {}))
+        return cls(world=WorldParams(**world), drive=DriveParams(**data.pop("drive", {})),
                    lidar=Lidar(**data.pop("lidar", {})), **data)
 
 
@@ -51,6 +54,34 @@ def _transform(rotation: np.ndarray, translation) -> np.ndarray:
     T[:3, :3] = rotation
     T[:3, 3] = translation
     return T
+
+
+def _level_from_body(pitch: float, roll: float) -> np.ndarray:
+    """Rotation of a vehicle pitched nose up by ``pitch`` and rolled left side up by ``roll`` (radians)."""
+    cp, sp, cr, sr = np.cos(pitch), np.sin(pitch), np.cos(roll), np.sin(roll)
+    nose_up = np.array([[cp, 0, -sp], [0, 1, 0], [sp, 0, cp]])  # about the left axis, x towards z
+    left_up = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])  # about the forward axis, y towards z
+    return nose_up @ left_up
+
+
+def _tilt(im: CameraImage, K: np.ndarray, body_from_camera: np.ndarray, level_from_body: np.ndarray) -> CameraImage:
+    """The level rendering seen by a camera turned with the vehicle: each output pixel's ray, turned
+    into the level camera, samples the rendering there (rows and columns at the border repeat)."""
+    import cv2
+
+    if np.allclose(level_from_body, np.eye(3)):
+        return im
+    level_from_camera = body_from_camera.T @ level_from_body @ body_from_camera
+    H = K @ level_from_camera @ np.linalg.inv(K)  # tilted pixel -> level pixel
+    size = (im.gray.shape[1], im.gray.shape[0])
+    flags = cv2.WARP_INVERSE_MAP
+
+    def warp(a, interp):
+        return cv2.warpPerspective(a, H, size, flags=flags | interp, borderMode=cv2.BORDER_REPLICATE)
+
+    return CameraImage(warp(im.gray, cv2.INTER_LINEAR), warp(im.labels, cv2.INTER_NEAREST),
+                       warp(im.depth, cv2.INTER_NEAREST),
+                       warp(im.color, cv2.INTER_LINEAR) if im.color is not None else None)
 
 
 def _criterion_value(key: str, value):
@@ -79,6 +110,9 @@ class SimSequence:
         self.body_from_camera = _transform(BODY_FROM_CAMERA_ROTATION, [0.0, 0.0, self.camera.mount_height])
         self.body_from_lidar = _transform(np.eye(3), [LIDAR_FORWARD, 0.0, self.lidar.mount_height])
         self.camera_from_lidar = np.linalg.inv(self.body_from_camera) @ self.body_from_lidar  # KITTI's Tr
+        tr = self.trajectory
+        self._z, self._pitch, self._roll = self.world.ground.vehicle(tr.x, tr.y, tr.yaw)
+        self.calibration = Calibration.draw(self.lidar, rng_for(c.seed, 32))  # this vehicle's sensor
 
     def __len__(self) -> int:
         return len(self.trajectory)
@@ -86,7 +120,13 @@ class SimSequence:
     # --- poses ---------------------------------------------------------------------------
 
     def body_pose(self, i: int) -> np.ndarray:
-        return self.trajectory.body_pose(i)
+        """4x4 world-from-vehicle: on the ground under its wheels, pitched and rolled with it."""
+        tr = self.trajectory
+        c, s = np.cos(tr.yaw[i]), np.sin(tr.yaw[i])
+        T = np.eye(4)
+        T[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ _level_from_body(self._pitch[i], self._roll[i])
+        T[:3, 3] = [tr.x[i], tr.y[i], self._z[i]]
+        return T
 
     def camera_pose(self, i: int) -> np.ndarray:
         """4x4 world-from-camera (camera x right, y down, z forward)."""
@@ -133,14 +173,31 @@ class SimSequence:
                         noise=2.0 + 3.0 * a * (0.5 + 0.5 * np.sin(2 * np.pi * t / 97 + phase[2])))
 
     def image(self, i: int, color: bool = False) -> CameraImage:
+        """The camera's view: rendered level at its position and heading, then turned by the
+        vehicle's pitch and roll (a pure rotation about the camera centre is a homography)."""
         tr = self.trajectory
-        return render(self.world, self.bank, self.camera, float(tr.x[i]), float(tr.y[i]), float(tr.yaw[i]),
-                      self.lighting(i), rng_for(self.config.seed, 30, i), color=color)
+        im = render(self.world, self.bank, self.camera, float(tr.x[i]), float(tr.y[i]), float(tr.yaw[i]),
+                    self.lighting(i), rng_for(self.config.seed, 30, i), color=color)
+        return _tilt(im, self.camera.K, self.body_from_camera[:3, :3], _level_from_body(self._pitch[i], self._roll[i]))
 
     def scan(self, i: int) -> Scan:
-        origin = self.lidar_pose(i)[:2, 3]
-        return scan(self.world, self.lidar, float(origin[0]), float(origin[1]), float(self.trajectory.yaw[i]),
-                    rng_for(self.config.seed, 31, i))
+        return scan(self.world, self.lidar, self.lidar_pose(i), rng_for(self.config.seed, 31, i), self.calibration,
+                    self.lidar_velocity(i), revolution_s=1.0 / self.fps)
+
+    def lidar_velocity(self, i: int) -> np.ndarray:
+        """The LiDAR's twist over the revolution that ends at frame i (rotation, then translation,
+        per second, in its own frame): the constant one that carries frame i-1's pose to frame i's."""
+        import gtsam
+
+        if i == 0 or len(self) < 2:
+            a, b = 0, min(1, len(self) - 1)
+        else:
+            a, b = i - 1, i
+        if a == b:
+            return np.zeros(6)
+        dt = float(self.trajectory.t[b] - self.trajectory.t[a])
+        rel = np.linalg.inv(self.lidar_pose(a)) @ self.lidar_pose(b)
+        return np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(rel))) / dt
 
     def __getitem__(self, i: int) -> Frame:
         if not -len(self) <= i < len(self):

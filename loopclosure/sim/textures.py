@@ -19,8 +19,9 @@ DENSITY = 24.0  # texels per metre
 MIP_LEVELS = 4
 
 # semantic labels of the label images
-VOID, SKY, FACADE, WINDOW, DOOR, SIGN, ROAD, SIDEWALK, MARKING = range(9)
-LABEL_NAMES = ["void", "sky", "facade", "window", "door", "sign", "road", "sidewalk", "lane_marking"]
+VOID, SKY, FACADE, WINDOW, DOOR, SIGN, ROAD, SIDEWALK, MARKING, PROP = range(10)
+LABEL_NAMES = ["void", "sky", "facade", "window", "door", "sign", "road", "sidewalk", "lane_marking",
+               "street_furniture"]
 
 
 def _text(img: np.ndarray, text: str, org: tuple[int, int], font: int, scale: float, value: float,

@@ -7,11 +7,13 @@ World frame: x east, y north, z up, metres.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from .ground import Ground, GroundParams
 from .noise import rng_for
+from .props import box_corners, street_props
 
 FRONT, SIDE = 0, 1  # which texture of its building a wall shows
 
@@ -34,6 +36,10 @@ class WorldParams:
     alley_probability: float = 0.15
     styles: int = 6  # shared facade styles: buildings of one style look alike (perceptual aliasing)
     posters: int = 8  # a small shared poster library, reused across the city
+    ground: GroundParams = field(default_factory=GroundParams)
+    pole_spacing: float = 30.0  # metres between lamp posts along a kerb
+    tree_probability: float = 0.5  # of a street side between two crossings being lined with trees
+    parking_probability: float = 0.4  # of a street side having cars parked along it
 
 
 @dataclass
@@ -59,12 +65,15 @@ class Walls:
     p1: np.ndarray  # W x 2
     height: np.ndarray  # W
     building: np.ndarray  # W, index into World.buildings
-    face: np.ndarray  # W, FRONT or SIDE
+    face: np.ndarray  # W, FRONT or SIDE (for props: the kind, ``props.POLE`` ...)
+    base: np.ndarray | None = None  # W, height of the bottom edge above the ground (None: on the ground)
     length: np.ndarray = field(init=False)
     mid: np.ndarray = field(init=False)
     half_length: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
+        if self.base is None:
+            self.base = np.zeros(len(self.height))
         self.length = np.linalg.norm(self.p1 - self.p0, axis=1)
         self.mid = 0.5 * (self.p0 + self.p1)
         self.half_length = 0.5 * self.length
@@ -90,6 +99,8 @@ class World:
             for by in range(-1, p.blocks_y + 1):
                 self._fill_block(bx, by)
         self.walls = self._walls()
+        self.ground = Ground(p.ground, self.street_x, self.street_y, p.road_half_width, self.seed)
+        self.props = self._props()
 
     # --- the street graph ---------------------------------------------------------------
 
@@ -157,13 +168,23 @@ class World:
                 face.append(FRONT if k == 0 else SIDE)
         return Walls(np.array(p0), np.array(p1), np.array(height), np.array(building), np.array(face))
 
+    def _props(self) -> Walls:
+        p = self.params
+        rows = street_props(self.street_x, self.street_y, p.half_street, p.road_half_width, self.seed,
+                            p.tree_probability, p.parking_probability, p.pole_spacing)
+        corners = box_corners(rows)
+        k = np.arange(4)
+        return Walls(p0=corners[:, k].reshape(-1, 2), p1=corners[:, (k + 1) % 4].reshape(-1, 2),
+                     height=np.repeat(rows[:, 6], 4), building=np.repeat(np.arange(len(rows)), 4),
+                     face=np.repeat(rows[:, 0].astype(int), 4), base=np.repeat(rows[:, 5], 4))
+
     def bounds(self) -> tuple[float, float, float, float]:
         return float(self.street_x[0]), float(self.street_x[-1]), float(self.street_y[0]), float(self.street_y[-1])
 
     def describe(self) -> dict:
         """The few numbers that rebuild this world."""
-        return {"seed": self.seed, "params": self.params.__dict__, "buildings": len(self.buildings),
-                "walls": len(self.walls)}
+        return {"seed": self.seed, "params": asdict(self.params), "buildings": len(self.buildings),
+                "walls": len(self.walls), "props": len(self.props) // 4}
 
 
 def _block_span(streets: np.ndarray, k: int, half_street: float, depth: float) -> tuple[float, float]:
