@@ -142,3 +142,28 @@ def test_the_camera_tilts_with_the_vehicle(seq: SimSequence) -> None:
     shift = seq.camera.fx * np.tan(pitch)
     assert np.sign(sky.sum() - sky_flat.sum()) == np.sign(pitch)
     assert abs((sky.sum() - sky_flat.sum()) - shift * np.mean(sky_flat > 0)) < max(2.0, 0.5 * abs(shift))
+
+
+def test_sim_names_an_unknown_lidar_model(tmp_path, capsys) -> None:
+    from loopclosure.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "--frames", "3", "--out", str(tmp_path / "s"), "--lidar-model", "hdl128"])
+    assert exc.value.code != 0
+    assert "--lidar-model 'hdl128' is not one of: hdl64, vlp16" in capsys.readouterr().err
+    assert not (tmp_path / "s" / "world.json").exists()
+
+
+def test_a_written_sequence_says_its_scans_are_skewed_and_a_bag_stamps_points(tmp_path) -> None:
+    from loopclosure.cli import main
+    from loopclosure_slam.kitti import open_sequence
+    from loopclosure_slam.sources import open_sensors
+
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "--frames", "4", "--size", "64x48", "--out", str(tmp_path / "s"), "--bag", str(tmp_path / "s.mcap"),
+              "--lidar-model", "vlp16"])
+    assert exc.value.code == 0
+    assert open_sequence(tmp_path / "s").skewed_scans
+    bag = open_sensors(f"bag:{tmp_path / 's.mcap'}?image=/camera/image_raw&points=/velodyne_points&info=/camera/camera_info")
+    assert bag.skewed_scans
+    assert np.degrees(np.arctan2(bag.scan(2)[:, 2], np.hypot(*bag.scan(2)[:, :2].T))).max() > 13  # VLP-16's +15 deg

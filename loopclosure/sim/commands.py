@@ -36,6 +36,7 @@ def register(app: typer.Typer) -> None:
         color: bool = typer.Option(True, "--color/--no-color", help="also write the colour camera (image_2)"),
         lidar: bool = typer.Option(True, "--lidar/--no-lidar", help="also write LiDAR scans (velodyne)"),
         workers: int = typer.Option(1, "--workers", "-j", min=1, help="processes rendering frames"),
+        lidar_model: str = typer.Option("hdl64", "--lidar-model", help="beam pattern: hdl64 (KITTI's HDL-64E) or vlp16"),
     ) -> None:
         """Generate a synthetic drive in the KITTI layout.
 
@@ -53,7 +54,12 @@ def register(app: typer.Typer) -> None:
         if bag is not None and bag.exists():
             raise InputError(f"--bag {bag}: already exists; choose another name or remove it")
         width, height = parse_size(size)
-        seq = SimSequence(SimConfig(frames=frames, seed=seed, width=width, height=height, appearance_change=appearance))
+        from .lidar import LIDAR_MODELS, Lidar
+
+        if lidar_model not in LIDAR_MODELS:
+            raise InputError(f"--lidar-model {lidar_model!r} is not one of: {', '.join(LIDAR_MODELS)}")
+        seq = SimSequence(SimConfig(frames=frames, seed=seed, width=width, height=height, appearance_change=appearance,
+                                    lidar=Lidar(model=lidar_model)))
         if bag is not None:
             from .bag import write_bag
 
