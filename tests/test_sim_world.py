@@ -167,3 +167,17 @@ def test_a_written_sequence_says_its_scans_are_skewed_and_a_bag_stamps_points(tm
     bag = open_sensors(f"bag:{tmp_path / 's.mcap'}?image=/camera/image_raw&points=/velodyne_points&info=/camera/camera_info")
     assert bag.skewed_scans
     assert np.degrees(np.arctan2(bag.scan(2)[:, 2], np.hypot(*bag.scan(2)[:, :2].T))).max() > 13  # VLP-16's +15 deg
+
+
+def test_slam_deskews_the_scans_a_source_says_are_raw(tmp_path) -> None:
+    from dataclasses import replace
+
+    from loopclosure_slam.pipeline import SlamParams, run_sequence
+    from loopclosure_slam.sources import SimSource
+
+    seq = SimSequence(SimConfig(frames=4, seed=2, width=64, height=48, world=SMALL,
+                                lidar=Lidar(model="uniform", beams=16, azimuths=256)))
+    assert run_sequence(SimSource(seq), tmp_path / "a", SlamParams()).summary["deskew"] is True
+    assert run_sequence(SimSource(seq), tmp_path / "b", SlamParams(deskew=False)).summary["deskew"] is False
+    still = SimSequence(replace(seq.config, lidar=replace(seq.config.lidar, rolling=False)))
+    assert run_sequence(SimSource(still), tmp_path / "c", SlamParams()).summary["deskew"] is False

@@ -31,6 +31,8 @@ def slam(
     max_range: float = typer.Option(100.0, help="LiDAR points beyond this range are dropped [m]"),
     local_map: int = typer.Option(1, help="loop target = scan plus this many neighbouring keyframes per side"),
     max_frames: Optional[int] = typer.Option(None, help="stop after this many frames"),
+    deskew: Optional[bool] = typer.Option(None, "--deskew/--no-deskew", help="motion-compensate each scan with its "
+                                          "points' azimuth times [default: where the source says its scans are raw]"),
     config: Optional[Path] = typer.Option(None, "--config", "-c", help="detector YAML/JSON configuration, or a shipped preset: htmap, large-scale"),
     set_: Optional[List[str]] = typer.Option(None, "--set", metavar="KEY=VALUE", help="override a detector key, e.g. --set t_inliers=30"),
 ) -> None:
@@ -64,7 +66,7 @@ def slam(
     params = SlamParams(keyframes=KeyframePolicy(keyframe_distance, keyframe_rotation),
                         registration=replace(RegistrationParams(), voxel_size=voxel_size, max_range=max_range),
                         kernel=kernel, kernel_param=kernel_param, local_map_keyframes=local_map, batch=batch,
-                        max_range_m=max_range, max_frames=max_frames)
+                        max_range_m=max_range, max_frames=max_frames, deskew=deskew)
     sequence = open_sensors(source)  # a bad folder or bag is reported before any progress is drawn
     position = getattr(sequence, "position", None)
     with progress_bar("slam") as bar:

@@ -205,6 +205,7 @@ def _write(out: Path, seq: SensorSequence, state: SlamState, values, params: Sla
         "rejection_reasons": sorted({r.reason.split(" (")[0] for r in state.closer.rejections}),
         "kernel": params.kernel,
         "batch": params.batch,
+        "deskew": bool(params.deskew),
         **_backend_summary(graph),
         "per_keyframe": _timing_summary(state.timings),
     }
