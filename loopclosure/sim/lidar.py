@@ -151,10 +151,11 @@ def scan(world: World, lidar: Lidar, pose: np.ndarray, rng: np.random.Generator 
     if velocity is not None and lidar.rolling:
         # the sensor at each point's time: the pose at the end moved back along the twist
         # (T(s) = T_end exp(s xi), s in [-1, 0] over the revolution, as KISS-ICP deskews)
-        frac = times - 1.0
+        # (a column's points share their time: one exponential per column)
+        frac = scan_times(az) - 1.0
         turn, shift = _se3_exp(frac[:, None] * velocity[None, :] * revolution_s)
-        rel = (hit - origin) @ R - shift  # in the final frame, from the moved origin
-        ray = np.einsum("nji,nj->ni", turn, rel)  # into the moved sensor frame
+        rel = (hit - origin) @ R - shift[a]  # in the final frame, from the moved origin
+        ray = np.einsum("nji,nj->ni", turn[a], rel)  # into the moved sensor frame
     else:
         ray = (hit - origin) @ R  # the beam's true direction and length, in the sensor frame
     true_range = np.linalg.norm(ray, axis=1)
