@@ -60,8 +60,12 @@ def test_ctrl_c_keeps_the_state_and_resume_gives_the_uninterrupted_loops(images,
     assert proc.returncode == 130, proc.stderr
     assert "stopping after this frame" in proc.stderr and "Traceback" not in proc.stderr
     said = proc.stderr.strip().splitlines()[-1]
-    # with --ahead that descriptor call is made a frame early, while the frame before is processed
-    at = SIGINT_AT - 1 if "--ahead" in reading else SIGINT_AT
+    at = SIGINT_AT
+    if "--ahead" in reading:
+        # that descriptor call is made a frame early, while the main thread processes the frame
+        # before it or has just finished it: which one is up to the scheduler
+        at = int(said.split("interrupted before frame ")[1].split(" ")[0]) if said.startswith("interrupted") else -1
+        assert at in (SIGINT_AT - 1, SIGINT_AT), said
     assert said == (f"interrupted before frame {at} of {FRAMES}: the state after {at} frames is kept "
                     f"in {out / 'map.lcmap'}; run the same command with --resume to continue from frame {at}")
     assert not (out / "loops.txt").exists()  # no run folder that looks finished

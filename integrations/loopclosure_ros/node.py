@@ -115,7 +115,7 @@ class LoopNode:
                     return  # no pose for this scan yet
                 pose = min(self._odometry, key=lambda item: abs(item[0] - stamp))[1]
             keyframes = len(self.slam.state.keyframe_frames)
-            event = self.slam.add_scan(stamp, points, pose)
+            event = self.slam.add_scan(stamp, points, pose, skewed=decode.has_point_times(msg))
             self.frames = len(self.slam.scan_stamps)
             if self.publish_path is not None and len(self.slam.state.keyframe_frames) > keyframes:
                 stamps, poses = self.slam.path()

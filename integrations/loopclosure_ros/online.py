@@ -126,15 +126,17 @@ class OnlineSlam:
             return None
         return min(self.images, key=lambda item: abs(item[0] - stamp))[1]
 
-    def add_scan(self, stamp: float, points: np.ndarray, pose: np.ndarray | None = None) -> LoopEvent | None:
+    def add_scan(self, stamp: float, points: np.ndarray, pose: np.ndarray | None = None,
+                 skewed: bool = False) -> LoopEvent | None:
         """One scan (N x 3 or more, sensor frame), with the sensor's pose where the host's odometry gives
-        it (else KISS-ICP's); None until an image has arrived, or without a loop."""
+        it (else KISS-ICP's); ``skewed``: a raw revolution, to deskew. None until an image has
+        arrived, or without a loop."""
         image = self.nearest_image(stamp)
         if image is None:
             return None
         f = len(self.scan_stamps)
         self.scan_stamps.append(float(stamp))
-        result = self.state.step(f, np.asarray(points, dtype=np.float64)[:, :3], lambda: image, pose)
+        result = self.state.step(f, np.asarray(points, dtype=np.float64)[:, :3], lambda: image, pose, skewed)
         if result is None or result.constraint is None:
             return None
         c = result.constraint

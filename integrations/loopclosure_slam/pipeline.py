@@ -89,8 +89,8 @@ class SlamState:
     def __init__(self, K: np.ndarray, T_cam_velo: np.ndarray, params: SlamParams, config: Config) -> None:
         self.params = params
         self.T_cam_velo = np.asarray(T_cam_velo, dtype=np.float64)
-        self.odometry = LidarOdometry(kiss_config(max_range=params.max_range_m, deskew=bool(params.deskew),
-                                                  voxel_size=params.registration.voxel_size))
+        # deskewing undecided (None) is settled by the first scan's source: see ``step``
+        self.odometry = None if params.deskew is None else self._odometry(params.deskew)
         self.selector = KeyframeSelector(params.keyframes)
         recent = max(10, int(round(RECENT_TRAVEL_M / params.keyframes.distance_m)))
         self.closer = LoopCloser(K, T_cam_velo, config,
@@ -101,11 +101,18 @@ class SlamState:
         self._odometry_ms = 0.0  # odometry time of the frames since the last keyframe
         self.frames_processed = 0
 
+    def _odometry(self, deskew: bool) -> LidarOdometry:
+        return LidarOdometry(kiss_config(max_range=self.params.max_range_m, deskew=deskew,
+                                         voxel_size=self.params.registration.voxel_size))
+
     def step(self, f: int, scan: np.ndarray, image: Callable[[], np.ndarray],
-             pose: np.ndarray | None = None) -> LoopResult | None:
+             pose: np.ndarray | None = None, skewed: bool = False) -> LoopResult | None:
         """Frame ``f``'s scan (N x 3, sensor frame); ``image()`` gives its camera image when it becomes a
         keyframe. ``pose``: the sensor's pose from the host's own odometry, used instead of KISS-ICP's.
+        ``skewed``: the scan is a raw revolution (decides deskewing where the parameters leave it open).
         Returns the keyframe's loop result, or None when the frame is no keyframe."""
+        if self.odometry is None:
+            self.odometry = self._odometry(skewed)
         t0 = time.perf_counter()
         if pose is None:
             pose, scan = self.odometry.step(scan)
