@@ -1,0 +1,73 @@
+"""KISS-ICP's odometry drift on generated drives, scored as the KITTI odometry benchmark scores it.
+
+    python benchmarks/sim_odometry.py --out benchmarks/results/sim_odometry.json
+
+For each simulated sensor (``--lidars``) and seed, a drive of ``--frames`` frames at the drive's
+10 Hz is scanned (each scan taken over one revolution while the vehicle moves), run through
+KISS-ICP as ``loopclosure slam`` runs it (deskewed with each point's azimuth time, one thread),
+and scored against the ground-truth LiDAR poses: the mean translation error over every segment
+of 100 to 800 m that fits, in percent of its length, and the rotation error in degrees per 100 m
+(KITTI's t_rel and r_rel). Beside them: KISS-ICP's published error on real data for that class
+of sensor, where one is published in this metric.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from loopclosure.sim.lidar import Lidar
+from loopclosure.sim.sequence import SimConfig, SimSequence
+from loopclosure_slam.geometry import relative_drift
+from loopclosure_slam.odometry import LidarOdometry, kiss_config
+
+ROOT = Path(__file__).resolve().parents[1]
+# KISS-ICP (Vizzo et al., RA-L 2023), KITTI odometry training sequences, HDL-64E: 0.50 % average
+# translational error. No figure in this metric is published for a 16-beam sensor.
+PUBLISHED = {"hdl64": {"translation_pct": 0.50, "source": "KISS-ICP, RA-L 2023, KITTI 00-10 (HDL-64E)"}}
+SEGMENTS_M = (100, 200, 300, 400, 500, 600, 700, 800)
+
+
+def drift(model: str, seed: int, frames: int) -> dict:
+    seq = SimSequence(SimConfig(frames=frames, seed=seed, lidar=Lidar(model=model)))
+    odometry = LidarOdometry(kiss_config(deskew=True))
+    estimate, truth = [], []
+    t0 = time.perf_counter()
+    for i in range(frames):
+        pose, _ = odometry.step(seq.scan(i).points[:, :3])
+        estimate.append(pose)
+        truth.append(seq.lidar_pose(i))
+    seconds = time.perf_counter() - t0
+    score = relative_drift(np.array(estimate), np.array(truth), SEGMENTS_M)
+    return {"lidar": model, "seed": seed, "frames": frames, **{k: round(v, 4) if isinstance(v, float) else v
+                                                               for k, v in score.items()},
+            "seconds": round(seconds, 1)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "sim_odometry.json")
+    ap.add_argument("--lidars", nargs="*", default=["hdl64", "vlp16"])
+    ap.add_argument("--seeds", nargs="*", type=int, default=[0, 11])
+    ap.add_argument("--frames", type=int, default=1500)
+    args = ap.parse_args()
+    rows = []
+    for model in args.lidars:
+        for seed in args.seeds:
+            rows.append(drift(model, seed, args.frames))
+            print(json.dumps(rows[-1]), flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    result = {"command": "python benchmarks/sim_odometry.py " + " ".join(
+        f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
+        for k, v in vars(args).items() if k != "out"), "load_average": os.getloadavg(),
+        "published": PUBLISHED, "rows": rows}
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
