@@ -63,8 +63,8 @@ def datasets() -> dict[str, tuple[Path, np.ndarray | None, bool, str]]:
         gt = None
         if truth is not None:
             graph, _ = gtsam.readG2o(str(truth), True)
-            odometry = [graph.at(i) for i in range(graph.size()) if abs(graph.at(i).keys()[1] - graph.at(i).keys()[0]) == 1]
-            values = odometry_initial(odometry, True)
+            edges = [graph.at(i) for i in range(graph.size())]
+            values = odometry_initial([f for f in edges if abs(f.keys()[1] - f.keys()[0]) == 1], True)
             gt = positions(values, values.size(), True)
         found["sphere2500"] = (sphere, gt, True, "ground truth (gtsam's sphere2500_groundtruth.txt, noise-free "
                                "edges chained)" if gt is not None else OUTLIER_FREE)
@@ -164,13 +164,23 @@ def main() -> None:
                     help="skip plain GNC on graphs with more loop edges: gtsam's GNC re-solves from its start at "
                          "every graduation step, over ten minutes per solve on city10000 (the default back end "
                          "runs on every graph)")
+    ap.add_argument("--fractions", nargs="*", type=float, default=None,
+                    help=f"subset of the false-loop fractions: {' '.join(map(str, OUTLIER_FRACTIONS))}")
+    ap.add_argument("--update", action="store_true",
+                    help="keep the rows of the file at --out that this run does not measure (dataset, fraction "
+                         "and method), and add its own")
     args = ap.parse_args()
     methods = [m for m in METHODS if not args.methods or m in args.methods]
     rows = []
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    for name, (path, gt, is3d, reference) in datasets().items():
-        if args.datasets and name not in args.datasets:
-            continue
+    present = datasets()
+    run = [name for name in present if not args.datasets or name in args.datasets]
+    fractions = [f for f in OUTLIER_FRACTIONS if not args.fractions or f in args.fractions]
+    if args.update and args.out.is_file():
+        rows = [r for r in json.loads(args.out.read_text())["rows"]
+                if not (r["dataset"] in run and r["outlier_fraction"] in fractions and r["kernel"] in methods)]
+    for name in run:
+        path, gt, is3d, reference = present[name]
         odometry, loops = load(path, is3d)
         initial = odometry_initial(odometry, is3d)
         n = initial.size()
@@ -179,7 +189,7 @@ def main() -> None:
         outlier_free_seconds = time.perf_counter() - t0
         ref = gt[:n] if gt is not None else positions(outlier_free, n, is3d)
         outlier_free_ate = ate_rmse(positions(outlier_free, n, is3d), ref)
-        for fraction in OUTLIER_FRACTIONS:
+        for fraction in fractions:
             for seed in range(args.seeds if fraction else 1):
                 spoiled = loops + false_loops(loops, n, fraction, is3d, np.random.default_rng(seed))
                 for kernel in methods:
@@ -251,7 +261,8 @@ def default_table(rows: list[dict]) -> str:
 
 def _row_keys(rows: list[dict]) -> list[tuple[str, float]]:
     order = {name: k for k, name in enumerate(DATASETS)}
-    return sorted({(r["dataset"], r["outlier_fraction"]) for r in rows}, key=lambda k: (order.get(k[0], 99), k[0], k[1]))
+    keys = {(r["dataset"], r["outlier_fraction"]) for r in rows}
+    return sorted(keys, key=lambda k: (order.get(k[0], 99), k[0], k[1]))
 
 
 if __name__ == "__main__":

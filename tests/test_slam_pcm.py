@@ -42,8 +42,9 @@ def square_laps(dim: int, rng: np.random.Generator, laps: int = 3, side: int = 8
     odometry = [Between(k, k + 1, truth[k].between(truth[k + 1]).compose(Pose.Expmap(rng.normal(0, odo_sigmas))),
                         odo_noise) for k in range(len(truth) - 1)]
     lap = 4 * side
-    loops = [Between(k, k + lap * m, truth[k].between(truth[k + lap * m]).compose(Pose.Expmap(rng.normal(0, loop_sigmas))),
-                     loop_noise) for m in range(1, laps) for k in range(0, lap, 2)]
+    loops = [Between(k, k + lap * m,
+                     truth[k].between(truth[k + lap * m]).compose(Pose.Expmap(rng.normal(0, loop_sigmas))), loop_noise)
+             for m in range(1, laps) for k in range(0, lap, 2)]
     return truth, odometry, loops, loop_noise
 
 
@@ -55,10 +56,11 @@ def false_loops(dim: int, n: int, count: int, noise, rng: np.random.Generator):
         if b - a < 5:
             continue
         if dim == 2:
-            out.append(gtsam.BetweenFactorPose2(a, b, gtsam.Pose2(*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi)), noise))
+            measured = gtsam.Pose2(*rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi))
+            out.append(gtsam.BetweenFactorPose2(a, b, measured, noise))
         else:
-            out.append(gtsam.BetweenFactorPose3(a, b, gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(0, 1.0, 3)), rng.uniform(-1, 1, 3)),
-                                                noise))
+            measured = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(0, 1.0, 3)), rng.uniform(-1, 1, 3))
+            out.append(gtsam.BetweenFactorPose3(a, b, measured, noise))
     return out
 
 

@@ -139,7 +139,7 @@ def _lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations
     return gtsam.LevenbergMarquardtOptimizer(graph, initial, lm_params).optimize()
 
 
-def gaussian_covariance(factor) -> np.ndarray:
+def gaussian_covariance(factor: gtsam.NoiseModelFactor) -> np.ndarray:
     """The covariance of a factor's noise model (a robust model's underlying Gaussian)."""
     noise = factor.noiseModel()
     if isinstance(noise, gtsam.noiseModel.Robust):
@@ -149,7 +149,7 @@ def gaussian_covariance(factor) -> np.ndarray:
     return np.asarray(noise.covariance(), dtype=np.float64)
 
 
-def gaussian_factor(factor):
+def gaussian_factor(factor: gtsam.NoiseModelFactor) -> gtsam.NoiseModelFactor:
     """The factor itself, or a copy with the Gaussian under its robust noise model."""
     noise = factor.noiseModel()
     if isinstance(noise, gtsam.noiseModel.Robust):
@@ -174,7 +174,7 @@ def _odometry_arrays(odometry: Sequence, keys: list[int]) -> tuple[np.ndarray, n
     return np.array(steps), np.array(covariances)
 
 
-def _loop_arrays(loops: Sequence, position: dict[int, int]):
+def _loop_arrays(loops: Sequence, position: dict[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     i, j, measured, covariances = [], [], [], []
     for f in loops:
         a, b = f.keys()

@@ -139,7 +139,8 @@ class _Loops:
     noise: np.ndarray  # the loop's covariance moved to the frame: Ad(P_end) Sigma Ad(P_end)^T
 
 
-def _oriented(chain: OdometryChain, i, j, measured, covariances) -> _Loops:
+def _oriented(chain: OdometryChain, i: np.ndarray, j: np.ndarray, measured: np.ndarray,
+              covariances: np.ndarray) -> _Loops:
     backwards = i > j
     start, end = np.where(backwards, j, i), np.where(backwards, i, j)
     Z = measured.copy()

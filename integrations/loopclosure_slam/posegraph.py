@@ -209,8 +209,8 @@ class PoseGraph:
         return graph
 
     def _gaussian_loops(self) -> list:
-        return [gtsam.BetweenFactorPose3(X(c.i), X(c.j), pose3(c.T_i_j), gtsam.noiseModel.Gaussian.Information(c.information))
-                for c in self._loops]
+        return [gtsam.BetweenFactorPose3(X(c.i), X(c.j), pose3(c.T_i_j),
+                                         gtsam.noiseModel.Gaussian.Information(c.information)) for c in self._loops]
 
     def trajectory(self, values: gtsam.Values | None = None) -> np.ndarray:
         """K x 4 x 4 poses of the keyframes from ``values`` (default: the iSAM2 estimate)."""
