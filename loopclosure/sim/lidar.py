@@ -103,9 +103,8 @@ def scan(world: World, lidar: Lidar, pose: np.ndarray, rng: np.random.Generator 
     With ``velocity`` (the sensor's twist over the revolution, 6: rotation then translation per
     second, in the sensor frame, an se(3) element) each point is taken from where the sensor is at
     its time in a revolution of ``revolution_s`` seconds, so a moving sensor's scan is skewed as a
-    real one's is. With
-    ``calibration`` the lasers point and range slightly off what the points are computed with, as
-    a real sensor's do."""
+    real one's is. With ``calibration`` the lasers point and range slightly off what the points
+    are computed with, as a real sensor's do."""
     R, origin = pose[:3, :3], pose[:3, 3]
     az = np.arange(lidar.azimuths) * (2 * np.pi / lidar.azimuths) - np.pi  # sensor frame, from behind
     assumed = lidar.elevations()
@@ -147,13 +146,11 @@ def scan(world: World, lidar: Lidar, pose: np.ndarray, rng: np.random.Generator 
         leaves = (kind == 1) & (world.props.face[np.maximum(prop_hits.wall[a], 0)] == CANOPY)
         dist = dist + leaves * rng.uniform(0.0, lidar.canopy_depth, dist.shape)
     hit = np.stack([xy[0] + dist * horizontal[a, 0], xy[1] + dist * horizontal[a, 1], z0 + dist * tan_el[b, a]], axis=1)
-    times = scan_times(az[a])
+    column_times = scan_times(az)  # a column's points share their time
     if velocity is not None and lidar.rolling:
         # the sensor at each point's time: the pose at the end moved back along the twist
         # (T(s) = T_end exp(s xi), s in [-1, 0] over the revolution, as KISS-ICP deskews)
-        # (a column's points share their time: one exponential per column)
-        frac = scan_times(az) - 1.0
-        turn, shift = _se3_exp(frac[:, None] * velocity[None, :] * revolution_s)
+        turn, shift = _se3_exp((column_times - 1.0)[:, None] * velocity[None, :] * revolution_s)
         rel = (hit - origin) @ R - shift[a]  # in the final frame, from the moved origin
         ray = np.einsum("nji,nj->ni", turn[a], rel)  # into the moved sensor frame
     else:
@@ -164,8 +161,8 @@ def scan(world: World, lidar: Lidar, pose: np.ndarray, rng: np.random.Generator 
         measured = measured + calibration.range_offset[b]
         horiz = np.hypot(ray[:, 0], ray[:, 1])
         elevation = np.arctan2(ray[:, 2], horiz) - calibration.elevation[b]
-        heading = np.arctan2(ray[:, 1], ray[:, 0])
-        local = measured[:, None] * np.stack([np.cos(elevation) * np.cos(heading), np.cos(elevation) * np.sin(heading),
+        azimuth = np.arctan2(ray[:, 1], ray[:, 0])
+        local = measured[:, None] * np.stack([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
                                               np.sin(elevation)], axis=1)
     else:
         local = ray * (measured / true_range)[:, None]
@@ -174,7 +171,7 @@ def scan(world: World, lidar: Lidar, pose: np.ndarray, rng: np.random.Generator 
     intensity = np.select([kind == 0, kind == 1], [wall_reflect, prop_reflect], 0.08)
     points = np.column_stack([local, intensity]).astype(np.float32)
     labels = np.select([kind == 0, kind == 1], [tx.FACADE, tx.PROP], tx.ROAD).astype(np.uint8)
-    return Scan(points, labels, times if lidar.rolling else None)
+    return Scan(points, labels, column_times[a] if lidar.rolling else None)
 
 
 def _se3_exp(xi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

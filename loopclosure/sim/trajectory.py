@@ -151,14 +151,6 @@ class Trajectory:
     def yaw_rate(self) -> np.ndarray:
         return np.gradient(self.yaw, self.t)
 
-    def body_pose(self, i: int, height: float = 0.0) -> np.ndarray:
-        """4x4 world-from-vehicle transform: vehicle x forward, y left, z up."""
-        c, s = np.cos(self.yaw[i]), np.sin(self.yaw[i])
-        T = np.eye(4)
-        T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-        T[:3, 3] = [self.x[i], self.y[i], height]
-        return T
-
 
 def drive(world: World, frames: int, seed: int, params: DriveParams | None = None) -> Trajectory:
     """A drive of ``frames`` frames at ``params.fps`` through ``world``."""
