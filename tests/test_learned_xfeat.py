@@ -35,6 +35,26 @@ def test_a_batch_gives_what_one_image_at_a_time_gives(xfeat):
         np.testing.assert_allclose(one.descriptors, batched.descriptors, atol=1e-4)
 
 
+def test_onnxruntime_gives_torchs_keypoints_and_descriptors(xfeat):
+    """On a CPU the network runs in onnxruntime; torch's own module finds the same features."""
+    from loopclosure.errors import PluginError
+
+    assert xfeat.runtime == "onnx"
+    with_torch = plugins.create("features", "xfeat", threads=1, runtime="torch")
+    for shape in ((480, 640), (120, 160), (370, 1226)):  # a free size: the export is not tied to one
+        image = textured_image(11, shape)
+        ours, theirs = xfeat.extract(image), with_torch.extract(image)
+        assert len(ours) == len(theirs) > 100
+        # scores equal to 1e-6 may swap two keypoints' places in the order: compare by position
+        mine = {tuple(p): d for p, d in zip(np.round(ours.points, 2).tolist(), ours.descriptors)}
+        same = [(mine[tuple(p)], d) for p, d in zip(np.round(theirs.points, 2).tolist(), theirs.descriptors)
+                if tuple(p) in mine]
+        assert len(same) >= 0.99 * len(theirs)
+        np.testing.assert_allclose(np.array([a for a, _ in same]), np.array([b for _, b in same]), atol=1e-4)
+    with pytest.raises(PluginError, match="runtime"):
+        plugins.create("features", "xfeat", runtime="tensorflow")
+
+
 def test_opencv_non_maximum_suppression_finds_the_keypoints_torch_finds(xfeat):
     """The plugin's CPU suppression returns XFeat's own keypoints, in its order, with its padding."""
     import torch

@@ -15,6 +15,11 @@ IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
 
 
+def cpu_threads(threads: int | None = None) -> int:
+    """``LOOPCLOSURE_TORCH_THREADS`` if set, else ``threads``, else up to 4: the CPU threads a model runs on."""
+    return int(os.environ.get("LOOPCLOSURE_TORCH_THREADS", "0")) or threads or min(4, os.cpu_count() or 1)
+
+
 def torch_device(device: str | None = None, threads: int | None = None):
     """The requested torch device, or CUDA when present, else the CPU.
 
@@ -24,7 +29,7 @@ def torch_device(device: str | None = None, threads: int | None = None):
     """
     import torch
 
-    threads = int(os.environ.get("LOOPCLOSURE_TORCH_THREADS", "0")) or threads or min(4, os.cpu_count() or 1)
+    threads = cpu_threads(threads)
     if torch.get_num_threads() != threads:
         torch.set_num_threads(threads)
     if device:

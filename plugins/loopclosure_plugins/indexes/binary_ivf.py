@@ -66,10 +66,23 @@ class SharedQuantizer:
             if (last is not None and last[1] == nprobe and last[0].shape == descriptors.shape
                     and np.array_equal(last[0], descriptors)):
                 return last[2], last[3]
-            dist, lists = self.index.search(descriptors, nprobe)
+            dist, lists = self._search(descriptors, nprobe)
             self._last = (descriptors.copy(), nprobe, dist, lists)
             self.searches = {}
             return dist, lists
+
+
+    def _search(self, descriptors: np.ndarray, nprobe: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.centroids.dtype == np.uint8 or len(descriptors) == 0:
+            return self.index.search(descriptors, nprobe)
+        # float centroids: one product and torch's top-k, a third of faiss's flat search (whose
+        # per-query heap costs 16 ms of 1,000 XFeat descriptors against 1,024 centroids, this 6)
+        import torch
+
+        queries = torch.from_numpy(np.require(descriptors, np.float32, ["C", "W"]))  # a read-only map's rows copied
+        similarity = queries @ torch.from_numpy(np.require(self.centroids, np.float32, ["C", "W"])).T
+        dist, lists = torch.topk(similarity, nprobe, dim=1)
+        return dist.numpy(), lists.numpy().astype(np.int64)
 
 
 _QUANTIZERS: dict[str, SharedQuantizer] = {}
