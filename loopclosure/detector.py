@@ -86,9 +86,13 @@ def _check_kinds(features: LocalFeatures, plugin, what: str, name: str) -> None:
             f"{features.descriptor_kind} descriptors (loopclosure plugins)")
 
 
+DESCRIBE_STAGES = STAGES[:2]  # what describing a frame computes, each a plugin call
+
+
 @dataclass
 class Described:
-    """A frame's global descriptor and local features (or why it is skipped), and what they cost."""
+    """A frame's global descriptor and local features (or why it is skipped), and what they cost;
+    a part not yet computed is None (``describe(frame, stages=...)``), and ``process`` computes it."""
 
     descriptor: np.ndarray | None
     features: Features | None
@@ -176,7 +180,7 @@ class LoopDetector:
             index=self._next_index if index is None else index, image=image, name=name, timestamp=timestamp)
         self._next_index = frame.index + 1
         frame.image = to_uint8(np.asarray(frame.image))
-        d = described if described is not None else self._describe(frame)
+        d = self._describe(frame, DESCRIBE_STAGES, described)
         timings = dict(d.timings)
         if d.skipped is not None:
             return self._skip(frame, d.skipped, timings)
@@ -189,57 +193,85 @@ class LoopDetector:
         result.timings_ms = timings
         return result
 
-    def describe_batch(self, frames: Sequence[Frame]) -> list["Described"]:
-        """The global descriptors and local features of several frames, through the plugins' batch calls
-        (``process(frame, described=...)`` then takes each); the stage times are shared equally.
-        A batch a plugin cannot take is described frame by frame, so one bad frame skips only itself."""
+    def describe_batch(self, frames: Sequence[Frame], stages: Sequence[str] = DESCRIBE_STAGES) -> list["Described"]:
+        """The global descriptors and local features (or only ``stages`` of them) of several frames,
+        through the plugins' batch calls (``process(frame, described=...)`` then takes each); the stage
+        times are shared equally. A batch a plugin cannot take is described frame by frame, so one bad
+        frame skips only itself."""
         for frame in frames:
             frame.image = to_uint8(np.asarray(frame.image))
         try:
-            t0 = time.perf_counter()
-            raw = self.descriptor.describe_batch(frames)
-            t1 = time.perf_counter()
-            feats = self.features.extract_batch([to_gray(f.image) for f in frames])
-            t2 = time.perf_counter()
-            out = []
-            for k, frame in enumerate(frames):
-                timings = {"descriptor": (t1 - t0) * 1000 / len(frames), "features": (t2 - t1) * 1000 / len(frames)}
-                out.append(self._checked(frame, np.asarray(raw)[k], feats[k], timings))
+            out = [Described(None, None, None, {}) for _ in frames]
+            if "descriptor" in stages:
+                t0 = time.perf_counter()
+                raw = np.asarray(self.descriptor.describe_batch(frames))
+                ms = (time.perf_counter() - t0) * 1000 / len(frames)
+                for k, frame in enumerate(frames):
+                    out[k] = self._with_descriptor(frame, out[k], raw[k], ms)
+            if "features" in stages:
+                t0 = time.perf_counter()
+                feats = self.features.extract_batch([to_gray(f.image) for f in frames])
+                ms = (time.perf_counter() - t0) * 1000 / len(frames)
+                for k, frame in enumerate(frames):
+                    out[k] = self._with_features(frame, out[k], feats[k], ms)
             return out
         except Exception:  # e.g. one unreadable image in the batch: each frame alone says which
-            return [self._describe(frame) for frame in frames]
+            return [self._describe(frame, stages) for frame in frames]
 
-    def describe(self, frame: Frame) -> "Described":
-        """One frame's global descriptor and local features (``process(frame, described=...)`` takes
-        them); it reads nothing of the map, so it may run on another thread while a frame is processed."""
+    def describe(self, frame: Frame, stages: Sequence[str] = DESCRIBE_STAGES) -> "Described":
+        """One frame's global descriptor and local features, or only ``stages`` of them
+        (``process(frame, described=...)`` takes them and computes the rest); it reads nothing of the
+        map, so it may run on another thread while a frame is processed."""
+        unknown = set(stages) - set(DESCRIBE_STAGES)
+        if unknown:
+            raise ValueError(f"unknown stages {sorted(unknown)}; the stages are {', '.join(DESCRIBE_STAGES)}")
         frame.image = to_uint8(np.asarray(frame.image))
-        return self._describe(frame)
+        return self._describe(frame, stages)
 
-    def _describe(self, frame: Frame) -> "Described":
-        timings: dict[str, float] = {}
-        with _timed(timings, "descriptor"):
+    def _describe(self, frame: Frame, stages: Sequence[str], done: "Described | None" = None) -> "Described":
+        """``done`` (or nothing) with the parts of ``stages`` it lacks computed."""
+        d = done if done is not None else Described(None, None, None, {})
+        if d.skipped is None and d.descriptor is None and "descriptor" in stages:
+            t0 = time.perf_counter()
             try:
                 raw = self.descriptor.describe(frame)
             except Exception as exc:  # one bad frame must not end a long run: skip it, say why
-                return Described(None, None, f"descriptor plugin {self.descriptor.name!r} failed: "
-                                 f"{type(exc).__name__}: {exc}", timings)
-        with _timed(timings, "features"):
+                return self._failed(d, "descriptor", f"descriptor plugin {self.descriptor.name!r} failed: "
+                                    f"{type(exc).__name__}: {exc}", t0)
+            d = self._with_descriptor(frame, d, raw, (time.perf_counter() - t0) * 1000)
+        if d.skipped is None and d.features is None and "features" in stages:
+            t0 = time.perf_counter()
             try:
                 raw_feats = self.features.extract(to_gray(frame.image))
             except Exception as exc:
-                return Described(None, None, f"features plugin {self.features.name!r} failed: "
-                                 f"{type(exc).__name__}: {exc}", timings)
-        return self._checked(frame, raw, raw_feats, timings)
+                return self._failed(d, "features", f"features plugin {self.features.name!r} failed: "
+                                    f"{type(exc).__name__}: {exc}", t0)
+            d = self._with_features(frame, d, raw_feats, (time.perf_counter() - t0) * 1000)
+        return d
 
-    def _checked(self, frame: Frame, raw: np.ndarray, raw_feats: Features, timings: dict[str, float]) -> "Described":
+    @staticmethod
+    def _failed(d: "Described", stage: str, reason: str, t0: float) -> "Described":
+        timings = {**d.timings, stage: d.timings.get(stage, 0.0) + (time.perf_counter() - t0) * 1000}
+        return Described(d.descriptor, d.features, reason, timings)
+
+    def _with_descriptor(self, frame: Frame, d: "Described", raw: np.ndarray, ms: float) -> "Described":
+        timings = {**d.timings, "descriptor": ms}
+        if d.skipped is not None:  # the first reason stands
+            return Described(d.descriptor, d.features, d.skipped, timings)
         g = _check_descriptor(raw, self.descriptor, frame)
         if not np.all(np.isfinite(g)):
-            return Described(None, None, f"descriptor plugin {self.descriptor.name!r} returned non-finite values",
-                             timings)
+            return Described(None, d.features, f"descriptor plugin {self.descriptor.name!r} returned non-finite "
+                             "values", timings)
+        return Described(g, d.features, d.skipped, timings)
+
+    def _with_features(self, frame: Frame, d: "Described", raw_feats: Features, ms: float) -> "Described":
+        timings = {**d.timings, "features": ms}
+        if d.skipped is not None:
+            return Described(d.descriptor, d.features, d.skipped, timings)
         feats = _check_features(raw_feats, self.features, frame)
         if len(feats) == 0:
-            return Described(None, None, "no keypoints", timings)
-        return Described(g, feats, None, timings)
+            return Described(d.descriptor, None, "no keypoints", timings)
+        return Described(d.descriptor, feats, d.skipped, timings)
 
     @staticmethod
     def _skip(frame: Frame, reason: str, timings: dict[str, float]) -> FrameResult:

@@ -12,7 +12,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .config import Config, write_config
-from .detector import STAGES, LoopDetector
+from .detector import DESCRIBE_STAGES, STAGES, LoopDetector
 from .errors import InputError
 from .io import atomic_write_text, format_loops
 from .types import Frame, FrameResult, LoopClosure
@@ -113,7 +113,9 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
     is often slower per image), then processed one by one as always. With ``ahead`` the next
     frames are read and described on a second thread while the current ones are searched and
     verified: on two cores a learned feature's cost overlaps the rest of the pipeline (the
-    results are the same; the plugins' describe calls then run on that thread).
+    results are the same; the plugins' describe calls then run on that thread). Which of the two
+    describe stages that thread takes follows the stage times measured so far (``AheadSplit``), so
+    that neither thread waits long for the other.
 
     Unreadable frames are skipped and recorded. With ``checkpoint``, the whole state is saved
     there every ``checkpoint_every`` frames and at the end; ``resume`` continues from it, and
@@ -169,6 +171,7 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
         else:
             result = detector.process(frame, described=described)
             name = frame.name
+            split.observe(result.timings_ms)
         records.append(record_of(result, name))
         if on_frame:
             on_frame(i + 1, total, result)
@@ -177,6 +180,7 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
 
     read: dict[int, tuple] = {}  # frame -> (frame, described) or (None, the read error)
     worker = ThreadPoolExecutor(1, thread_name_prefix="describe") if ahead else None
+    split = AheadSplit()
     pending: Future | None = None  # the worker's next block of frames
     try:
         for i in range(start, total):
@@ -188,9 +192,9 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
             if i not in read:
                 end = min(total, i + batch)
                 read = pending.result() if pending is not None else \
-                    _read_ahead(source, detector, i, end, offset, strict, describe=worker is not None)
-                pending = None if worker is None or end >= total else \
-                    worker.submit(_read_ahead, source, detector, end, min(total, end + batch), offset, strict, True)
+                    _read_ahead(source, detector, i, end, offset, strict, DESCRIBE_STAGES if worker else ())
+                pending = None if worker is None or end >= total else worker.submit(
+                    _read_ahead, source, detector, end, min(total, end + batch), offset, strict, split.stages())
             process(i, *read.pop(i))
     finally:
         if worker is not None:
@@ -204,10 +208,41 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
                      detector.recent_window, detector.t_nn, skipped, session_start)
 
 
+class AheadSplit:
+    """Which describe stages the second thread computes with ``ahead``: of the global descriptor and
+    the local features, the share that makes the busier thread the least busy by the stage times
+    so far (both at first). The main thread computes the other stage and searches and verifies."""
+
+    SHARES = (DESCRIBE_STAGES, ("features",), ("descriptor",))
+
+    def __init__(self, smoothing: float = 0.1) -> None:
+        self.smoothing = smoothing
+        self.ms: dict[str, float] = {}  # running means: descriptor, features, and the rest of a frame
+
+    def observe(self, timings_ms: dict[str, float]) -> None:
+        if not all(stage in timings_ms for stage in DESCRIBE_STAGES):
+            return  # a skipped frame says nothing about a whole one's cost
+        rest = sum(v for k, v in timings_ms.items() if k not in DESCRIBE_STAGES)
+        for key, value in (*((k, timings_ms[k]) for k in DESCRIBE_STAGES), ("rest", rest)):
+            old = self.ms.get(key)
+            self.ms[key] = value if old is None else old + self.smoothing * (value - old)
+
+    def stages(self) -> tuple[str, ...]:
+        if not self.ms:
+            return DESCRIBE_STAGES
+
+        def busier(share: tuple[str, ...]) -> float:
+            ahead = sum(self.ms[k] for k in share)
+            return max(ahead, self.ms["rest"] + sum(self.ms[k] for k in DESCRIBE_STAGES) - ahead)
+
+        return min(self.SHARES, key=busier)
+
+
 def _read_ahead(source, detector: LoopDetector, first: int, stop: int, offset: int, strict: bool,
-                describe: bool = False) -> dict[int, tuple]:
-    """Frames [first, stop) read and, for more than one or with ``describe``, described (together);
-    a frame that cannot be read carries its InputError instead (raised at once with ``strict``)."""
+                describe: Sequence[str] = ()) -> dict[int, tuple]:
+    """Frames [first, stop) read and, for more than one, described together (the ``describe`` stages,
+    or both), or one frame's ``describe`` stages; a frame that cannot be read carries its InputError
+    instead (raised at once with ``strict``)."""
     out: dict[int, tuple] = {}
     frames = []
     for i in range(first, stop):
@@ -221,9 +256,9 @@ def _read_ahead(source, detector: LoopDetector, first: int, stop: int, offset: i
         frame.index = offset + i
         frames.append((i, frame))
     if len(frames) > 1:
-        described = detector.describe_batch([f for _, f in frames])
+        described = detector.describe_batch([f for _, f in frames], describe or DESCRIBE_STAGES)
     else:
-        described = [detector.describe(f) if describe else None for _, f in frames]
+        described = [detector.describe(f, describe) if describe else None for _, f in frames]
     for (i, frame), d in zip(frames, described):
         out[i] = (frame, d)
     return out

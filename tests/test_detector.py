@@ -307,3 +307,37 @@ def test_a_weak_best_candidate_has_its_neighbours_verified():
     det = detector(1, strong, weak)
     loop, best, _ = det._verify(frame, det.features.extract(query), [1], eligible=2)
     assert loop is None and best == 1
+
+
+def test_a_frame_described_in_parts_gives_the_results_of_one_described_at_once():
+    frames, _ = panorama_sequence(n_out=16)
+    whole, parts = LoopDetector(config(recent_window=4, t_inliers=30)), LoopDetector(config(recent_window=4, t_inliers=30))
+    for k, image in enumerate(frames):
+        stages = [("descriptor", "features"), ("features",), ("descriptor",), ()][k % 4]
+        frame = Frame(k, image)
+        described = parts.describe(frame, stages)
+        assert (described.descriptor is None) == ("descriptor" not in stages)
+        assert (described.features is None) == ("features" not in stages)
+        a, b = whole.process(Frame(k, image)), parts.process(frame, described=described)
+        assert (a.location, a.loop and a.loop.match, a.candidate_inliers) == \
+            (b.location, b.loop and b.loop.match, b.candidate_inliers)
+        assert {"descriptor", "features"} <= set(b.timings_ms)
+    with pytest.raises(ValueError, match="unknown stages \\['keypoints'\\]"):
+        parts.describe(Frame(99, frames[0]), ("keypoints",))
+
+
+def test_the_second_thread_takes_the_describe_stages_that_balance_the_two():
+    from loopclosure.runner import AheadSplit
+
+    split = AheadSplit()
+    assert split.stages() == ("descriptor", "features")  # nothing measured yet: both, ahead
+    split.observe({"descriptor": 7.0, "features": 6.0, "search": 8.0, "verification": 5.0})
+    assert split.stages() == ("descriptor", "features")  # 13 ms against 13: the rest waits for nothing
+    split = AheadSplit()
+    split.observe({"descriptor": 7.0, "features": 40.0, "search": 12.0, "verification": 8.0})
+    assert split.stages() == ("features",)  # 40 against 27, where both ahead would be 47 against 20
+    split.observe({"descriptor": 7.0})  # a skipped frame's partial times change nothing
+    assert split.stages() == ("features",)
+    split = AheadSplit()
+    split.observe({"descriptor": 60.0, "features": 5.0, "search": 10.0})
+    assert split.stages() == ("descriptor",)
