@@ -38,6 +38,13 @@ class DetectorConfig(_Section):
     t_inliers_weak: int | None = Field(
         None, ge=8, description="fewer inliers, down to this many, accept a loop when recent frames agree on the "
         "place (see min_agreeing); None: the features plugin's (ORB and FAST: 20)")
+    inlier_ratio: float | None = Field(
+        None, ge=0, le=1, description="also accept a loop on one frame's evidence with t_inliers_ratio inliers when "
+        "they are at least this share of the matches; None: the features plugin's (XFeat: 0.7; ORB and FAST: no "
+        "such test); 0: no such test")
+    t_inliers_ratio: int | None = Field(
+        None, ge=8, description="inliers that accept a loop alone when they reach inlier_ratio of the matches; "
+        "None: the features plugin's (XFeat: 100)")
     min_agreeing: int = Field(
         3, ge=1, description="consecutive frames whose weak matches agree on one place before the last is "
         "accepted; a weak match continuing an accepted loop needs no more")

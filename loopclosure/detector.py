@@ -139,6 +139,10 @@ class LoopDetector:
         p = self.params
         self.t_inliers = p.t_inliers if p.t_inliers is not None else int(self.features.default_t_inliers)
         weak = p.t_inliers_weak if p.t_inliers_weak is not None else int(self.features.default_t_inliers_weak)
+        ratio = p.inlier_ratio if p.inlier_ratio is not None else self.features.default_inlier_ratio
+        self.inlier_ratio = float(ratio) if ratio else None
+        self.t_inliers_ratio = p.t_inliers_ratio if p.t_inliers_ratio is not None else \
+            int(self.features.default_t_inliers_ratio)
         self.consistency = None if not p.consistency or weak >= self.t_inliers else \
             LoopConsistency(weak, p.min_agreeing, p.consistency_radius, p.consistency_gap)
         self.active: int | None = None
@@ -351,7 +355,8 @@ class LoopDetector:
     def _verify(self, frame: Frame, feats: Features, candidates: list[int],
                 eligible: int) -> tuple[LoopClosure | None, int | None, int]:
         """Verify the candidates in turn until one is a loop: alone with ``t_inliers`` inliers, or with
-        ``t_inliers_weak`` when the recent frames agree (see ``consistency``). When none is, and the
+        ``t_inliers_weak`` when the recent frames agree (see ``consistency``), or alone with
+        ``t_inliers_ratio`` that are at least ``inlier_ratio`` of its matches. When none is, and the
         best reached the weak count, its neighbours are verified as well (``verify_neighbours``), and
         a neighbour's own while each holds more inliers than the best before it."""
         p = self.params
@@ -360,6 +365,8 @@ class LoopDetector:
         prior = prior_camera(frame.image.shape)
         camera = prior if frame.camera is None else np.asarray(frame.camera, dtype=np.float64)
         weakest = self.t_inliers if self.consistency is None else self.consistency.weak_inliers
+        if self.inlier_ratio is not None:
+            weakest = min(weakest, self.t_inliers_ratio)
         best: tuple[int, Verification] | None = None
         loop = None
         queue, verified = list(candidates), set()
@@ -374,8 +381,8 @@ class LoopDetector:
             verified.add(image)
             if best is None or v.inliers > best[1].inliers:
                 best = (image, v)
-            if (v.inliers >= self.t_inliers if self.consistency is None
-                    else self.consistency.accepts(frame.index, image, v.inliers, self.t_inliers)):
+            if self._strong(v) or (self.consistency is not None
+                                   and self.consistency.accepts(frame.index, image, v.inliers, self.t_inliers)):
                 best = (image, v)
                 loop = LoopClosure(frame.index, self.frame_ids[image], v.inliers,
                                    float(self.filter.belief[image]), v.query_points, v.match_points)
@@ -388,6 +395,15 @@ class LoopDetector:
         if self.consistency is not None:
             self.consistency.record(frame.index, best[0], best[1].inliers, loop is not None)
         return loop, best[0], best[1].inliers
+
+    def _strong(self, v: Verification) -> bool:
+        """Whether a verification is a loop on its own: ``t_inliers`` inliers, or ``t_inliers_ratio``
+        that are at least ``inlier_ratio`` of the matches (wrong pairs that reach many inliers on
+        repetitive structure do so among many more matches)."""
+        if v.inliers >= self.t_inliers:
+            return True
+        return self.inlier_ratio is not None and v.inliers >= self.t_inliers_ratio and \
+            v.inliers >= self.inlier_ratio * v.matches
 
     def _verify_image(self, frame: Frame, feats: Features, image: int, threshold: float, camera: np.ndarray,
                       prior: np.ndarray, min_matches: int | None) -> Verification:

@@ -107,6 +107,10 @@ class LocalFeatures(Protocol):
     # they depend on how many good matches the features give a true pair
     default_t_inliers: int
     default_t_inliers_weak: int
+    # a loop is also accepted alone with default_t_inliers_ratio inliers when they are at least this share
+    # of the matches (None: no such test): where wrong pairs get many inliers, few get a high share
+    default_inlier_ratio: float | None
+    default_t_inliers_ratio: int
 
     def extract(self, gray: np.ndarray) -> Features:
         """Return the keypoints and descriptors of a uint8 grey image."""

@@ -39,6 +39,7 @@ class Verification:
     query_points: np.ndarray
     match_points: np.ndarray
     model: np.ndarray | None  # the 3x3 fundamental or essential matrix
+    matches: int = 0  # the matches the model was fitted to: inliers / matches is the inlier ratio
 
 
 def epipolar_threshold(configured: float | None, image_shape: tuple[int, ...]) -> float:
@@ -95,7 +96,7 @@ def verify_epipolar(query: Features, match: Features, matcher: Matcher, ratio: f
     if F is None or mask is None:
         return _empty()
     keep = mask.ravel().astype(bool)
-    return Verification(int(keep.sum()), p1[keep], p2[keep], F[:3])
+    return Verification(int(keep.sum()), p1[keep], p2[keep], F[:3], len(keep))
 
 
 def _essential(p1: np.ndarray, p2: np.ndarray, cameras: tuple[np.ndarray, np.ndarray],
@@ -109,4 +110,4 @@ def _essential(p1: np.ndarray, p2: np.ndarray, cameras: tuple[np.ndarray, np.nda
     if E is None or mask is None or E.shape != (3, 3):  # several stacked solutions: degenerate
         return _empty()
     keep = mask.ravel().astype(bool)
-    return Verification(int(keep.sum()), p1[keep], p2[keep], E)
+    return Verification(int(keep.sum()), p1[keep], p2[keep], E, len(keep))

@@ -341,3 +341,23 @@ def test_the_second_thread_takes_the_describe_stages_that_balance_the_two():
     split = AheadSplit()
     split.observe({"descriptor": 60.0, "features": 5.0, "search": 10.0})
     assert split.stages() == ("descriptor",)
+
+
+def test_a_match_whose_inliers_are_most_of_its_matches_is_a_loop_with_fewer_of_them():
+    from loopclosure.verify import Verification, verify_epipolar
+
+    frames, _ = panorama_sequence(n_out=4)
+    det = LoopDetector(config(t_inliers=180, inlier_ratio=0.7, t_inliers_ratio=100))
+    none = np.zeros((0, 2), np.float32)
+
+    def strong(inliers, matches):
+        return det._strong(Verification(inliers, none, none, None, matches))
+
+    assert strong(180, 400)  # enough inliers alone
+    assert strong(120, 150) and not strong(120, 200)  # 0.8 of the matches, then 0.6
+    assert not strong(95, 96)  # a high share of few matches is easy for a wrong pair
+    assert not LoopDetector(config(t_inliers=180, inlier_ratio=0))._strong(Verification(150, none, none, None, 151))
+    assert det.features.default_inlier_ratio is None and LoopDetector(config()).inlier_ratio is None  # ORB: no test
+    a, b = (det.features.extract(f) for f in frames[:2])
+    v = verify_epipolar(a, b, det.matcher, 0.8, 2.0)
+    assert 0 < v.inliers <= v.matches and v.matches == len(det.matcher.match(a, b, 0.8))

@@ -19,6 +19,8 @@ class ProjectedORB:
     descriptor_kind = "float"
     default_t_inliers = 30
     default_t_inliers_weak = 15
+    default_inlier_ratio = None
+    default_t_inliers_ratio = 30
 
     def __init__(self) -> None:
         self.orb = plugins.create("features", "orb")

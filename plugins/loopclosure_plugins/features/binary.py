@@ -61,6 +61,9 @@ class _BinaryFeatures:
     descriptor_kind = "binary"
     default_t_inliers = 45  # HTMap's
     default_t_inliers_weak = 20  # true weak revisits give 15-40 inliers, wrong places up to ~30 (mutual matches)
+    # no inlier-ratio test: a wrong pair's few inliers can be most of its few matches
+    default_inlier_ratio = None
+    default_t_inliers_ratio = default_t_inliers
 
     def extract(self, gray: np.ndarray) -> Features:
         raise NotImplementedError

@@ -84,6 +84,12 @@ class XFeatFeatures:
     # drives; 160 and 100 already make one at 512x384, so they keep a margin of 20 (docs/features.md)
     default_t_inliers = 180
     default_t_inliers_weak = 120
+    # what does separate single pairs there is the share of the matches that are inliers: its wrong
+    # pairs with 60 inliers or more have at most 0.63 of their matches as inliers (0.6 at 160x120),
+    # true ones up to 0.9. Few matches make a high share easy: Nordland's wrong pairs (4x enlarged
+    # 64x32 images) reach 68 inliers of 72, so the share needs 100 inliers (docs/features.md)
+    default_inlier_ratio = 0.7
+    default_t_inliers_ratio = 100
 
     def __init__(self, n_keypoints: int = 1000, detection_threshold: float = 0.05, min_side: int = 384,
                  batch_size: int = 8, device: str | None = None, threads: int | None = None,
