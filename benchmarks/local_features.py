@@ -13,8 +13,9 @@ truth at margin 2; time is the median of each detector stage, one process, one t
 The wall-time rows run the default pipeline over the first ``--timing-frames`` (1,000) frames of
 the drive at the default light, rendered beforehand so that drawing the world is not counted:
 one core (torch on one thread), torch on two threads, and the runner's ``ahead`` (the next frame
-described on a second thread while this one is searched and verified); the figure is the median
-interval between two finished frames.
+described on a second thread while this one is searched and verified; that thread takes the
+describe stages that balance the two); the figure is the median interval between two finished
+frames. ``--appearance`` with no level runs only these rows.
 """
 
 from __future__ import annotations
@@ -102,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "local_features.json")
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--seed", type=int, default=3)
-    ap.add_argument("--appearance", type=float, nargs="+", default=[1.0, 3.0])
+    ap.add_argument("--appearance", type=float, nargs="*", default=[1.0, 3.0],
+                    help="appearance-change levels of the recall rows (none: only the wall-time rows)")
     ap.add_argument("--features", nargs="+", default=["orb", "xfeat"])
     ap.add_argument("--timing-frames", type=int, default=1000,
                     help="frames rendered beforehand for the wall-time rows (0: none)")
@@ -140,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
               "load_average": [round(x, 2) for x in os.getloadavg()],
               "runtime_s": round(time.perf_counter() - t0, 1), "rows": rows, "wall_time": timing}
     atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")
-    print(table(rows))
+    if rows:
+        print(table(rows))
     if timing:
         print(wall_table(timing))
     return 0
