@@ -171,7 +171,8 @@ def run(source: Sequence[Frame], config: Config | None = None, on_frame: FrameCa
         else:
             result = detector.process(frame, described=described)
             name = frame.name
-            split.observe(result.timings_ms)
+            if result.skipped is None:  # a skipped frame says nothing about a whole one's cost
+                split.observe(result.timings_ms)
         records.append(record_of(result, name))
         if on_frame:
             on_frame(i + 1, total, result)
@@ -221,7 +222,7 @@ class AheadSplit:
 
     def observe(self, timings_ms: dict[str, float]) -> None:
         if not all(stage in timings_ms for stage in DESCRIBE_STAGES):
-            return  # a skipped frame says nothing about a whole one's cost
+            return
         rest = sum(v for k, v in timings_ms.items() if k not in DESCRIBE_STAGES)
         for key, value in (*((k, timings_ms[k]) for k in DESCRIBE_STAGES), ("rest", rest)):
             old = self.ms.get(key)

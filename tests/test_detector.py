@@ -336,7 +336,7 @@ def test_the_second_thread_takes_the_describe_stages_that_balance_the_two():
     split = AheadSplit()
     split.observe({"descriptor": 7.0, "features": 40.0, "search": 12.0, "verification": 8.0})
     assert split.stages() == ("features",)  # 40 against 27, where both ahead would be 47 against 20
-    split.observe({"descriptor": 7.0})  # a skipped frame's partial times change nothing
+    split.observe({"descriptor": 7.0})  # partial times change nothing
     assert split.stages() == ("features",)
     split = AheadSplit()
     split.observe({"descriptor": 60.0, "features": 5.0, "search": 10.0})
