@@ -8,7 +8,7 @@ import numpy as np
 from kiss_icp.config import load_config
 from kiss_icp.kiss_icp import KissICP
 
-from .geometry import relative, rotation_angle_deg
+from .geometry import orthonormalize, relative, rotation_angle_deg
 
 
 @dataclass(frozen=True)
@@ -49,12 +49,31 @@ def azimuth_times(points: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 - np.arctan2(points[:, 1], points[:, 0]) / np.pi)
 
 
+def mean_motion(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The constant motion halfway between two frame motions (their mean twist)."""
+    import gtsam
+
+    xi = 0.5 * (np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(orthonormalize(a))))
+                + np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(orthonormalize(b)))))
+    return gtsam.Pose3.Expmap(xi).matrix()
+
+
 class LidarOdometry:
-    """KISS-ICP frame-to-map odometry; ``step`` returns the pose of each new scan."""
+    """KISS-ICP frame-to-map odometry; ``step`` returns the pose of each new scan.
+
+    One step is KISS-ICP's ``register_frame`` (its preprocessor, voxelisation, adaptive threshold,
+    registration and local map) with one change: a skewed scan is deskewed with the mean of the
+    last two frame motions instead of the last one alone. Deskewing with the last motion feeds
+    each registration's error into the next scan's motion compensation, and through turns at
+    5-10 Hz that loop rings: on the generated drives the frame-to-frame error oscillated with a
+    period of about six frames and reached a metre per frame. The mean damps it (see
+    docs/simulation.md); the registration still starts from KISS-ICP's constant-velocity guess.
+    """
 
     def __init__(self, config=None) -> None:
         self.config = config or kiss_config()
         self._icp = KissICP(self.config)
+        self._previous_delta = np.eye(4)  # the motion of the frame before the last one
 
     def step(self, points: np.ndarray, timestamps: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Register one scan; return (its 4x4 pose, the deskewed scan in the sensor frame).
@@ -70,10 +89,22 @@ class LidarOdometry:
             stamps = azimuth_times(points)
         else:
             stamps = np.zeros(len(points))
-        frame, _ = self._icp.register_frame(points, stamps)
+        icp = self._icp
+        frame = icp.preprocessor.preprocess(points, stamps, mean_motion(icp.last_delta, self._previous_delta))
+        source, frame_downsample = icp.voxelize(frame)
+        sigma = icp.adaptive_threshold.get_threshold()
+        initial_guess = icp.last_pose @ icp.last_delta
+        new_pose = icp.registration.align_points_to_map(points=source, voxel_map=icp.local_map,
+                                                        initial_guess=initial_guess,
+                                                        max_correspondance_distance=3 * sigma, kernel=sigma)
+        icp.adaptive_threshold.update_model_deviation(np.linalg.inv(initial_guess) @ new_pose)
+        icp.local_map.update(frame_downsample, new_pose)
+        self._previous_delta = icp.last_delta
+        icp.last_delta = np.linalg.inv(icp.last_pose) @ new_pose
+        icp.last_pose = new_pose
         if self.config.data.deskew:
-            frame = self._icp.preprocessor.preprocess(points, stamps, self._icp.last_delta)
-        return self._icp.last_pose.copy(), np.asarray(frame)
+            frame = icp.preprocessor.preprocess(points, stamps, icp.last_delta)
+        return icp.last_pose.copy(), np.asarray(frame)
 
 
 class KeyframeSelector:
