@@ -39,7 +39,7 @@ def drift(model: str, seed: int, frames: int) -> dict:
     estimate, truth = [], []
     t0 = time.perf_counter()
     for i in range(frames):
-        pose, _ = odometry.step(seq.scan(i).points[:, :3])
+        pose = odometry.step(seq.scan(i).points[:, :3])
         estimate.append(pose)
         truth.append(seq.lidar_pose(i))
     seconds = time.perf_counter() - t0

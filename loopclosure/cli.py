@@ -40,12 +40,14 @@ COMMAND_MODULES = [
 ]
 
 
-def progress_bar(description: str):
-    """A rich progress bar on stderr (stdout stays clean for --json output)."""
+def progress_bar(description: str | None):
+    """A rich progress bar on stderr (stdout stays clean for --json output), its tasks labelled
+    ``description`` (None: each task by its own description)."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    return Progress(TextColumn(f"[bold]{description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+    label = "{task.description}" if description is None else description
+    return Progress(TextColumn(f"[bold]{label}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                     TimeElapsedColumn(), TimeRemainingColumn(), console=Console(stderr=True), transient=False)
 
 

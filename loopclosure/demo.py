@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-from . import plugins
 from .config import Config
+from .hookspecs import Progress
 from .io import atomic_write_text
 from .sim import groundtruth as gt
 from .sim.demo_world import DEMO_DRIVE, DEMO_FRAMES, DEMO_LIDAR, DEMO_SEED, DEMO_WORLD
@@ -33,6 +33,7 @@ class DemoContext:
     run: object | None = None  # runner.RunResult once the detector has run
     summary: dict = field(default_factory=dict)
     on_frame: Callable | None = None
+    frames: object | None = None  # what the detection reads: the sequence, or a feed over it
 
 
 DemoStep = Callable[[DemoContext], dict]
@@ -42,7 +43,7 @@ def detect_step(ctx: DemoContext) -> dict:
     """Run the detector over the generated frames (rendered as they are needed)."""
     from .runner import run
 
-    ctx.run = run(ctx.sequence, ctx.config, on_frame=ctx.on_frame)
+    ctx.run = run(ctx.sequence if ctx.frames is None else ctx.frames, ctx.config, on_frame=ctx.on_frame)
     return {}
 
 
@@ -74,10 +75,14 @@ DEFAULT_STEPS: list[DemoStep] = [detect_step, score_step, plot_step]
 
 def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width: int = 640, height: int = 480,
              config: Config | None = None, steps: Sequence[DemoStep] = DEFAULT_STEPS,
-             on_frame: Callable | None = None, extras: bool = True) -> dict:
+             on_frame: Callable | None = None, extras: bool = True, on_progress: Progress | None = None,
+             beside: bool | None = None) -> dict:
     """Generate the demo drive, run ``steps`` (detect, score, plot), write the run folder into ``out``.
 
-    With ``extras``, installed integrations then run their steps (the ``run_demo_extras`` hook)."""
+    With ``extras``, installed integrations also run their steps (the ``run_demo_extras`` hook),
+    reporting through ``on_progress(task, done, total, info)``: ``beside`` the steps in a second
+    process, or after them in this one (None: beside where ``demo_extras.can_run_beside``)."""
+    from . import demo_extras
     from .runner import write_run
 
     out = Path(out)
@@ -94,9 +99,24 @@ def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width:
     atomic_write_text(out / "world.json", json.dumps({"config": sim.as_dict(), "world": ctx.sequence.world.describe(),
                                                       "ground_truth": gt.criterion_record(ctx.criterion)}, indent=2) + "\n")
     extra: dict = {"source": f"sim demo (seed {seed}, {frames} frames, {width}x{height})"}
-    for step in steps:
-        extra.update(step(ctx))
-    for result in plugins.load().hook.run_demo_extras(out=out, sequence=ctx.sequence) if extras else []:
+    progress = on_progress or (lambda task, done, total, info="": None)
+    if extras and (demo_extras.can_run_beside() if beside is None else beside):
+        background = demo_extras.ExtrasBeside(out, ctx.sequence, progress)
+        ctx.frames = background.feed  # the detection renders the frames the extras then read
+    else:
+        background = None
+    try:
+        for step in steps:
+            extra.update(step(ctx))
+        if background:
+            results = background.results()
+        else:
+            results = demo_extras.run_extras(out, ctx.sequence, progress) if extras else []
+    except BaseException:
+        if background:
+            background.cancel()
+        raise
+    for result in results:
         extra.update(result or {})
     extra["demo_runtime_s"] = round(time.perf_counter() - t0, 2)
     ctx.summary = write_run(ctx.run, ctx.config, out, extra=extra)
@@ -109,7 +129,10 @@ def _write_page(out: Path, summary: dict) -> None:
     from .evaluation.plots import write_page
 
     out = Path(out).resolve()  # the figures are linked relative to the page
-    facts = [("precision", f"{summary['precision']:.3f}"), ("recall", f"{summary['recall']:.3f}"),
+    def share(value) -> str:  # None where nothing was found or nothing was there to find
+        return "n/a" if value is None else f"{value:.3f}"
+
+    facts = [("precision", share(summary["precision"])), ("recall", share(summary["recall"])),
              ("loops found (true / false)", f"{summary['tp']} / {summary['fp']}"),
              ("locations of the hierarchy", str(summary["locations"])),
              ("per frame, median (ms)", f"{summary['per_frame_ms']['median']:.1f}")]

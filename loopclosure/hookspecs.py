@@ -52,7 +52,11 @@ def register_commands(cli) -> None:
     """Add commands to the ``loopclosure`` command line (a ``typer.Typer``)."""
 
 
+Progress = Callable[[str, int, int, str], None]
+
+
 @hookspec
-def run_demo_extras(out, sequence) -> dict:
+def run_demo_extras(out, sequence, progress: Progress) -> dict:
     """Extra steps of ``loopclosure demo`` (e.g. an integration's pipeline) on the demo's generated
-    ``sequence`` (a ``loopclosure.sim`` SimSequence); write into ``out``, return keys for its summary."""
+    ``sequence`` (a ``loopclosure.sim`` SimSequence); write into ``out``, report long work through
+    ``progress(task, done, total, info)``, return keys for its summary."""

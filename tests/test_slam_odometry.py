@@ -40,7 +40,7 @@ def test_deskewing_with_the_mean_motion_damps_the_ringing_through_a_turn():
     ours_poses, kiss_poses = [], []
     for i in range(FRAMES):
         points = np.asarray(seq.scan(i).points[:, :3], np.float64)
-        ours_poses.append(ours.step(points)[0])
+        ours_poses.append(ours.step(points))
         kiss.register_frame(points, azimuth_times(points))  # deskewed with the last motion alone
         kiss_poses.append(kiss.last_pose.copy())
     rms = {name: float(np.sqrt(np.mean(_frame_errors(p, truth) ** 2)))

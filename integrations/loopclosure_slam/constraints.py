@@ -59,6 +59,10 @@ class RegistrationParams:
     ambiguity_overlap_ratio: float = 0.9
     ambiguity_translation_m: float = 0.3
     ambiguity_rotation_deg: float = 1.0
+    # seeds that an ICP stage brings this close together go on as one (far inside the ambiguity
+    # tolerances, so merging never hides a disagreement)
+    merge_translation_m: float = 0.05
+    merge_rotation_deg: float = 0.25
     fixed_point_translation_m: float = 0.05
     fixed_point_rotation_deg: float = 0.5
     # model error added to the fit covariance: ICP residuals are correlated, so the
@@ -255,16 +259,39 @@ class ScanRegistration:
                  plane_target: PlaneTarget | None = None) -> RegistrationResult:
         """Register ``source`` onto ``target`` (both N x 3 in their own frames) from ``seed``
         (target <- source); return the pose with its overlap, residual and information.
-        ``plane_target`` reuses the target's planes across seeds."""
+        ``plane_target`` reuses the target's planes."""
+        return self.register_seeds(target, source, [seed], plane_target)[0]
+
+    def register_seeds(self, target: np.ndarray, source: np.ndarray, seeds: list[np.ndarray],
+                       plane_target: PlaneTarget | None = None) -> list[RegistrationResult]:
+        """``register`` from each seed, the ICP stages run for all seeds at once: seeds that a stage
+        brings within ``merge_translation_m`` and ``merge_rotation_deg`` of an earlier one go on
+        as that one (they would end where it ends), so one result per distinct end."""
         p = self.params
         target = np.asarray(target, np.float64)
         source = np.asarray(source, np.float64)
-        T = orthonormalize(seed)
+        poses = [orthonormalize(seed) for seed in seeds]
         for voxel, kernel in p.stages_m:
-            T = self._align(target, source, T, voxel, kernel)
-        fine = p.voxel_size * 0.5
+            poses = self._distinct(self._align_all(target, source, poses, voxel, kernel))
         planes = plane_target or self.plane_target(target)
-        src = voxel_down_sample(source, fine)
+        src = voxel_down_sample(source, p.voxel_size * 0.5)
+        return [self._refine(planes, src, T) for T in poses]
+
+    def plane_target(self, target: np.ndarray) -> PlaneTarget:
+        return PlaneTarget(voxel_down_sample(np.asarray(target, np.float64), self.params.voxel_size * 0.5),
+                           self.params)
+
+    def _distinct(self, poses: list[np.ndarray]) -> list[np.ndarray]:
+        p = self.params
+        kept: list[np.ndarray] = []
+        for T in poses:
+            if all(_apart(pose_error(T, other), p.merge_translation_m, p.merge_rotation_deg) for other in kept):
+                kept.append(T)
+        return kept
+
+    def _refine(self, planes: PlaneTarget, src: np.ndarray, T: np.ndarray) -> RegistrationResult:
+        """Point-to-plane refinement from the ICP's pose, with the fit's quality and information."""
+        p = self.params
         T = planes.refine(src, T, p.plane_stages_m)
         again = planes.refine(src, T, p.plane_stages_m[-1:])
         shift = pose_error(again, T)
@@ -279,15 +306,19 @@ class ScanRegistration:
                                    planes.weights(planes.residuals(src[mask], T, idx)))
         return RegistrationResult(T, n / max(len(src), 1), n, rmse, shift, info)
 
-    def plane_target(self, target: np.ndarray) -> PlaneTarget:
-        return PlaneTarget(voxel_down_sample(np.asarray(target, np.float64), self.params.voxel_size * 0.5),
-                           self.params)
-
     def _align(self, target, source, T, voxel, kernel):
+        return self._align_all(target, source, [T], voxel, kernel)[0]
+
+    def _align_all(self, target, source, poses, voxel, kernel):
+        """One KISS-ICP stage from each pose: the target's voxel map at this stage built once."""
         voxel_map = VoxelHashMap(voxel_size=voxel, max_distance=self.params.max_range, max_points_per_voxel=20)
         voxel_map.update(voxel_down_sample(target, voxel * 0.5), np.eye(4))
         src = voxel_down_sample(source, voxel * 1.5)
-        return orthonormalize(self._icp.align_points_to_map(src, voxel_map, T, 3.0 * kernel, kernel))
+        return [orthonormalize(self._icp.align_points_to_map(src, voxel_map, T, 3.0 * kernel, kernel)) for T in poses]
+
+
+def _apart(error: tuple[float, float], translation_m: float, rotation_deg: float) -> bool:
+    return error[0] > translation_m or error[1] > rotation_deg
 
 
 def verify_registration(result: RegistrationResult, seed_rotation: np.ndarray | None,
@@ -346,8 +377,7 @@ def scan_constraint(i: int, j: int, scan_i: np.ndarray, scan_j: np.ndarray, seed
             seed = seed_T_i_j.copy()
             seed[:3, 3] = dist * direction
             seeds.append(seed)
-    planes = registration.plane_target(scan_i)
-    results = [registration.register(scan_i, scan_j, seed, planes) for seed in seeds]
+    results = registration.register_seeds(scan_i, scan_j, seeds)
     result = max(results, key=lambda r: r.overlap)
     reason = ambiguity(results, result, p) or verify_registration(
         result, seed_T_i_j[:3, :3] if seed_is_visual else None, p, direction)

@@ -67,21 +67,21 @@ class LidarOdometry:
     each registration's error into the next scan's motion compensation, and through turns at
     5-10 Hz that loop rings: on the generated drives the frame-to-frame error oscillated with a
     period of about six frames and reached a metre per frame. The mean damps it (see
-    docs/simulation.md); the registration still starts from KISS-ICP's constant-velocity guess.
+    docs/slam.md); the registration still starts from KISS-ICP's constant-velocity guess.
     """
 
     def __init__(self, config=None) -> None:
         self.config = config or kiss_config()
         self._icp = KissICP(self.config)
         self._previous_delta = np.eye(4)  # the motion of the frame before the last one
+        self._last: tuple | None = None  # the last scan: its points, point times and preprocessed frame
 
-    def step(self, points: np.ndarray, timestamps: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Register one scan; return (its 4x4 pose, the deskewed scan in the sensor frame).
+    def step(self, points: np.ndarray, timestamps: np.ndarray | None = None) -> np.ndarray:
+        """Register one scan (N x 3, sensor frame); return its 4x4 pose.
 
         With deskewing on and no ``timestamps``, each point's time comes from its azimuth. KISS-ICP
-        deskews a scan with the motion predicted from the frames before it; the scan returned here
-        is deskewed again with the motion just estimated over its own revolution, which is what
-        loop registration gets (the difference is the acceleration over one frame)."""
+        deskews a scan with the motion predicted from the frames before it; ``deskewed_scan``
+        gives it deskewed with the motion then estimated over its own revolution."""
         points = np.ascontiguousarray(points, dtype=np.float64)
         if timestamps is not None:
             stamps = np.asarray(timestamps, np.float64)
@@ -102,9 +102,17 @@ class LidarOdometry:
         self._previous_delta = icp.last_delta
         icp.last_delta = np.linalg.inv(icp.last_pose) @ new_pose
         icp.last_pose = new_pose
-        if self.config.data.deskew:
-            frame = icp.preprocessor.preprocess(points, stamps, icp.last_delta)
-        return icp.last_pose.copy(), np.asarray(frame)
+        self._last = (points, stamps, frame)
+        return icp.last_pose.copy()
+
+    def deskewed_scan(self) -> np.ndarray:
+        """The last scan in its sensor frame, deskewed with the motion estimated over its revolution
+        (what loop registration gets; the difference to the registered scan is one frame's
+        acceleration). Computed on request: only keyframes need it."""
+        points, stamps, frame = self._last
+        if not self.config.data.deskew:
+            return np.asarray(frame)
+        return np.asarray(self._icp.preprocessor.preprocess(points, stamps, self._icp.last_delta))
 
 
 class KeyframeSelector:

@@ -114,14 +114,19 @@ class SlamState:
         if self.odometry is None:
             self.odometry = self._odometry(skewed)
         t0 = time.perf_counter()
-        if pose is None:
-            pose, scan = self.odometry.step(scan)
+        own_odometry = pose is None
+        if own_odometry:
+            pose = self.odometry.step(scan)
         else:
             pose, scan = np.asarray(pose, dtype=np.float64), np.asarray(scan, dtype=np.float64)
         self._odometry_ms += (time.perf_counter() - t0) * 1000.0
         self.frames_processed += 1
         if not self.selector.accept(pose):
             return None
+        if own_odometry:
+            t0 = time.perf_counter()
+            scan = self.odometry.deskewed_scan()
+            self._odometry_ms += (time.perf_counter() - t0) * 1000.0
         k = self.graph.add_keyframe(pose)
         self.keyframe_frames.append(f)
         result = self.closer.add_keyframe(k, image(), pose, scan)

@@ -13,22 +13,17 @@ def register_commands(cli) -> None:
 
 
 @hookimpl
-def run_demo_extras(out, sequence) -> dict:
+def run_demo_extras(out, sequence, progress) -> dict:
     """The SLAM pipeline on the demo's drive, written to ``out/slam``."""
     from pathlib import Path
-
-    from loopclosure.cli import progress_bar
 
     from .pipeline import run_sequence
     from .sources import SimSource
 
-    with progress_bar("slam") as bar:
-        task = bar.add_task("frames", total=len(sequence), info="")
+    def on_frame(done: int, total: int, info: dict) -> None:
+        progress("slam", done, total, f"keyframes {info['keyframes']} loops {info['loops']}")
 
-        def on_frame(done: int, total: int, info: dict) -> None:
-            bar.update(task, completed=done, info=f"keyframes {info['keyframes']} loops {info['loops']}")
-
-        result = run_sequence(SimSource(sequence), Path(out) / "slam", on_frame=on_frame)
+    result = run_sequence(SimSource(sequence), Path(out) / "slam", on_frame=on_frame)
     keys = ("keyframes", "loops_accepted", "loops_rejected", "ate_odometry_m", "ate_optimized_m",
             "ate_odometry_scale_corrected_m", "ate_optimized_scale_corrected_m", "loop_error")
     return {"slam": {k: result.summary[k] for k in keys if k in result.summary} | {"folder": "slam"}}

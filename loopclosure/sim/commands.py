@@ -101,16 +101,23 @@ def register(app: typer.Typer) -> None:
         width, height = parse_size(size)
         cfg = build_config(None, None, None, set_)
         n = frames or demo_module.DEMO_FRAMES
-        with progress_bar("demo") as bar:
-            task = bar.add_task("frames", total=n, info="")
+        with progress_bar(None) as bar:
+            task = bar.add_task("demo", total=n, info="")
+            extra_tasks: dict = {}
 
             def on_frame(done, total, result):
                 on_frame.loops += bool(result.loop)
                 bar.update(task, completed=done, info=f"loops {on_frame.loops}")
 
+            def on_progress(name, done, total, info=""):  # an integration's step, e.g. the SLAM run
+                if name not in extra_tasks:
+                    extra_tasks[name] = bar.add_task(name, total=total, info="")
+                bar.update(extra_tasks[name], completed=done, total=total, info=info)
+
             on_frame.loops = 0
             summary = demo_module.run_demo(out, frames=n, seed=demo_module.DEMO_SEED if seed is None else seed,
-                                           width=width, height=height, config=cfg, on_frame=on_frame)
-        precision = "n/a" if summary["precision"] is None else f"{summary['precision']:.3f}"
+                                           width=width, height=height, config=cfg, on_frame=on_frame,
+                                           on_progress=on_progress)
+        precision, recall = ("n/a" if summary[k] is None else f"{summary[k]:.3f}" for k in ("precision", "recall"))
         console().print(f"{summary['frames']} frames, {summary['loops']} loops: precision {precision}, "
-                        f"recall {summary['recall']:.3f}, {summary['demo_runtime_s']:.0f} s -> {out}")
+                        f"recall {recall}, {summary['demo_runtime_s']:.0f} s -> {out}")

@@ -203,6 +203,9 @@ class SimSequence:
         if not -len(self) <= i < len(self):
             raise IndexError(i)
         i = i % len(self)
-        im = self.image(i)
+        return self.frame(i, self.image(i))
+
+    def frame(self, i: int, im: CameraImage) -> Frame:
+        """Frame i of the sequence around its rendered image ``im``."""
         return Frame(index=i, image=im.gray, name=f"{i:06d}.png", timestamp=float(self.trajectory.t[i]),
                      labels=im.labels, camera=self.camera.K)
