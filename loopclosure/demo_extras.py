@@ -38,7 +38,15 @@ def can_run_beside() -> bool:
     pm = plugins.load()
     impls = pm.hook.run_demo_extras.get_hookimpls()
     installed = {id(plugin) for plugin, _ in pm.list_plugin_distinfo()}
-    return bool(impls) and len(os.sched_getaffinity(0)) >= 2 and all(id(i.plugin) in installed for i in impls)
+    return bool(impls) and _cores() >= 2 and all(id(i.plugin) in installed for i in impls)
+
+
+def _cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 class ExtrasBeside:
@@ -51,6 +59,7 @@ class ExtrasBeside:
         context = multiprocessing.get_context("spawn")  # no fork of a process that holds threads
         self._messages = context.Queue()
         frames = context.Queue(FEED_FRAMES)
+        frames.cancel_join_thread()  # frames still on their way when the extras stop are not waited for
         self._process = context.Process(target=_worker, args=(Path(out), sequence, self._messages, frames),
                                         name="loopclosure-demo-extras", daemon=True)
         self._process.start()

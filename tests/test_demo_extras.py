@@ -47,8 +47,10 @@ def test_extras_beside_give_what_they_give_in_process_and_relay_progress(tmp_pat
 def test_a_failing_extra_raises_its_own_error_in_the_caller(tmp_path: Path) -> None:
     if not installed_extras():
         pytest.skip("no integration implements run_demo_extras (the SLAM integration is not installed)")
-    with pytest.raises(AttributeError):  # not a generated drive: the extra fails in its process
-        demo_extras.ExtrasBeside(tmp_path, "not a drive", lambda *m: None).results()
+    blocked = tmp_path / "a file"
+    blocked.write_text("")  # the extra cannot make its folder here: it fails in its own process
+    with pytest.raises(NotADirectoryError):
+        demo_extras.ExtrasBeside(blocked, small_drive(), lambda *m: None).results()
 
 
 class LateExtra:
