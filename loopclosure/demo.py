@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -106,8 +107,9 @@ def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width:
     else:
         background = None
     try:
-        for step in steps:
-            extra.update(step(ctx))
+        with demo_extras.one_thread_each() if background else nullcontext():
+            for step in steps:
+                extra.update(step(ctx))
         if background:
             results = background.results()
         else:

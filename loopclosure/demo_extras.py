@@ -17,6 +17,7 @@ import pickle
 import queue
 import threading
 import traceback
+from contextlib import contextmanager
 from pathlib import Path
 
 from . import plugins
@@ -181,12 +182,29 @@ class FedSequence(SimSequence):
         return self._received.pop((kind, i), None)
 
 
+@contextmanager
+def one_thread_each():
+    """OpenCV's, OpenMP's and BLAS's thread pools at one thread: each process has a core of its own,
+    and a pool's second thread would only take the other process's."""
+    import cv2
+    from threadpoolctl import threadpool_limits
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with threadpool_limits(1):
+            yield
+    finally:
+        cv2.setNumThreads(before)
+
+
 def _worker(out: Path, sequence: SimSequence, messages, frames) -> None:
     def progress(task: str, done: int, total: int, info: str = "") -> None:
         messages.put(("progress", task, done, total, info))
 
     try:
-        messages.put(("done", run_extras(out, FedSequence.receiving(sequence, frames), progress)))
+        with one_thread_each():
+            messages.put(("done", run_extras(out, FedSequence.receiving(sequence, frames), progress)))
     except BaseException as exc:  # sent back whole where it pickles, else as its message
         try:
             pickle.dumps(exc)
