@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import time
-from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -82,7 +81,8 @@ def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width:
 
     With ``extras``, installed integrations also run their steps (the ``run_demo_extras`` hook),
     reporting through ``on_progress(task, done, total, info)``: ``beside`` the steps in a second
-    process, or after them in this one (None: beside where ``demo_extras.can_run_beside``)."""
+    process, or after them in this one (None: beside where ``demo_extras.can_run_beside``;
+    ``demo_extras.run_alongside``)."""
     from . import demo_extras
     from .runner import write_run
 
@@ -101,23 +101,17 @@ def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width:
                                                       "ground_truth": gt.criterion_record(ctx.criterion)}, indent=2) + "\n")
     extra: dict = {"source": f"sim demo (seed {seed}, {frames} frames, {width}x{height})"}
     progress = on_progress or (lambda task, done, total, info="": None)
-    if extras and (demo_extras.can_run_beside() if beside is None else beside):
-        background = demo_extras.ExtrasBeside(out, ctx.sequence, progress)
-        ctx.frames = background.feed  # the detection renders the frames the extras then read
+
+    def own_steps(source) -> None:  # the sequence, or a feed over it that the extras read too
+        ctx.frames = source
+        for step in steps:
+            extra.update(step(ctx))
+
+    if extras:
+        results = demo_extras.run_alongside(out, ctx.sequence, own_steps, progress, beside)
     else:
-        background = None
-    try:
-        with demo_extras.one_thread_each() if background else nullcontext():
-            for step in steps:
-                extra.update(step(ctx))
-        if background:
-            results = background.results()
-        else:
-            results = demo_extras.run_extras(out, ctx.sequence, progress) if extras else []
-    except BaseException:
-        if background:
-            background.cancel()
-        raise
+        own_steps(ctx.sequence)
+        results = []
     for result in results:
         extra.update(result or {})
     extra["demo_runtime_s"] = round(time.perf_counter() - t0, 2)

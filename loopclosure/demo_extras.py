@@ -19,19 +19,38 @@ import threading
 import traceback
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Callable
 
 from . import plugins
 from .errors import PluginError
 from .hookspecs import Progress
 from .sim.sequence import SimSequence
 
-FEED_FRAMES = 24  # frames sent ahead at most: a few hundred MB at 640x480
+FEED_FRAMES = 24  # frames sent ahead at most (image, labels, depth and scan: about 60 MB at 640x480)
 FEED_WAIT_S = 30.0  # the longest either side waits for the other before going on alone
 
 
 def run_extras(out: Path, sequence, progress: Progress) -> list[dict]:
     """Every installed integration's demo step on ``sequence``, in this process."""
     return plugins.load().hook.run_demo_extras(out=out, sequence=sequence, progress=progress)
+
+
+def run_alongside(out: Path, sequence: SimSequence, steps: Callable[[object], None], progress: Progress,
+                  beside: bool | None = None) -> list[dict]:
+    """The caller's ``steps(frames)`` (reading the drive's frames from ``frames``) and the extras:
+    ``beside`` them in a second process, or after them in this one (None: where ``can_run_beside``).
+    Returns the extras' summaries."""
+    if not (can_run_beside() if beside is None else beside):
+        steps(sequence)
+        return run_extras(out, sequence, progress)
+    background = ExtrasBeside(out, sequence, progress)
+    try:
+        with one_thread_each():
+            steps(background.feed)  # the steps render the frames the extras then read
+        return background.results()
+    except BaseException:
+        background.cancel()
+        raise
 
 
 def can_run_beside() -> bool:
