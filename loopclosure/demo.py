@@ -76,13 +76,14 @@ DEFAULT_STEPS: list[DemoStep] = [detect_step, score_step, plot_step]
 def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width: int = 640, height: int = 480,
              config: Config | None = None, steps: Sequence[DemoStep] = DEFAULT_STEPS,
              on_frame: Callable | None = None, extras: bool = True, on_progress: Progress | None = None,
-             beside: bool | None = None) -> dict:
+             beside: bool | None = False) -> dict:
     """Generate the demo drive, run ``steps`` (detect, score, plot), write the run folder into ``out``.
 
     With ``extras``, installed integrations also run their steps (the ``run_demo_extras`` hook),
     reporting through ``on_progress(task, done, total, info)``: ``beside`` the steps in a second
-    process, or after them in this one (None: beside where ``demo_extras.can_run_beside``;
-    ``demo_extras.run_alongside``)."""
+    process, or after them in this one (None: beside where ``demo_extras.can_run_beside``, as
+    ``loopclosure demo`` runs it; see ``demo_extras.run_alongside``). A second process is spawned:
+    a script that asks for one calls ``run_demo`` under ``if __name__ == "__main__":``."""
     from . import demo_extras
     from .runner import write_run
 

@@ -75,7 +75,8 @@ def test_an_extra_registered_at_run_time_runs_in_this_process(tmp_path: Path) ->
     try:
         assert not demo_extras.can_run_beside()
         seen: list[tuple] = []
-        summary = run_demo(tmp_path, frames=50, width=64, height=48, on_progress=lambda *m: seen.append(m))
+        summary = run_demo(tmp_path, frames=50, width=64, height=48, on_progress=lambda *m: seen.append(m),
+                           beside=None)
     finally:
         plugins.unregister(extra)
     assert extra.calls == 1 and summary["late_extra"] == 50
