@@ -121,15 +121,17 @@ def run_demo(out: Path, frames: int = DEMO_FRAMES, seed: int = DEMO_SEED, width:
     return ctx.summary
 
 
+def format_share(value: float | None) -> str:
+    """A precision or recall to three places; n/a where nothing was found or there was nothing to find."""
+    return "n/a" if value is None else f"{value:.3f}"
+
+
 def _write_page(out: Path, summary: dict) -> None:
     """``out/index.html``: the demo's plots with its headline numbers."""
     from .evaluation.plots import write_page
 
     out = Path(out).resolve()  # the figures are linked relative to the page
-    def share(value) -> str:  # None where nothing was found or nothing was there to find
-        return "n/a" if value is None else f"{value:.3f}"
-
-    facts = [("precision", share(summary["precision"])), ("recall", share(summary["recall"])),
+    facts = [("precision", format_share(summary["precision"])), ("recall", format_share(summary["recall"])),
              ("loops found (true / false)", f"{summary['tp']} / {summary['fp']}"),
              ("locations of the hierarchy", str(summary["locations"])),
              ("per frame, median (ms)", f"{summary['per_frame_ms']['median']:.1f}")]

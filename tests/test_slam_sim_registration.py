@@ -75,7 +75,7 @@ def test_kiss_stages_alone_are_ring_locked_on_a_plane(demo_drive):
         truth = relative(seq.lidar_pose(fi), seq.lidar_pose(fj))
         T = make_pose(truth[:3, :3])
         for voxel, kernel in reg.params.stages_m:
-            T = reg._align(_scan(seq, fi), _scan(seq, fj), T, voxel, kernel)
+            T = reg._align_all(_scan(seq, fi), _scan(seq, fj), [T], voxel, kernel)[0]
         assert (pose_error(T, truth)[0] > 0.5) == locked
         refined = reg.register(_scan(seq, fi), _scan(seq, fj), make_pose(truth[:3, :3]))
         assert pose_error(refined.T, truth)[0] < TOLERANCE_M

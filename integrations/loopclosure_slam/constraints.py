@@ -255,15 +255,12 @@ class ScanRegistration:
         self._icp = Registration(max_num_iterations=self.params.max_iterations,
                                  convergence_criterion=1e-4, max_num_threads=1)
 
-    def register(self, target: np.ndarray, source: np.ndarray, seed: np.ndarray,
-                 plane_target: PlaneTarget | None = None) -> RegistrationResult:
+    def register(self, target: np.ndarray, source: np.ndarray, seed: np.ndarray) -> RegistrationResult:
         """Register ``source`` onto ``target`` (both N x 3 in their own frames) from ``seed``
-        (target <- source); return the pose with its overlap, residual and information.
-        ``plane_target`` reuses the target's planes."""
-        return self.register_seeds(target, source, [seed], plane_target)[0]
+        (target <- source); return the pose with its overlap, residual and information."""
+        return self.register_seeds(target, source, [seed])[0]
 
-    def register_seeds(self, target: np.ndarray, source: np.ndarray, seeds: list[np.ndarray],
-                       plane_target: PlaneTarget | None = None) -> list[RegistrationResult]:
+    def register_seeds(self, target: np.ndarray, source: np.ndarray, seeds: list[np.ndarray]) -> list[RegistrationResult]:
         """``register`` from each seed, the ICP stages run for all seeds at once: seeds that a stage
         brings within ``merge_translation_m`` and ``merge_rotation_deg`` of an earlier one go on
         as that one (they would end where it ends), so one result per distinct end."""
@@ -273,7 +270,7 @@ class ScanRegistration:
         poses = [orthonormalize(seed) for seed in seeds]
         for voxel, kernel in p.stages_m:
             poses = self._distinct(self._align_all(target, source, poses, voxel, kernel))
-        planes = plane_target or self.plane_target(target)
+        planes = self.plane_target(target)  # one for every seed
         src = voxel_down_sample(source, p.voxel_size * 0.5)
         return [self._refine(planes, src, T) for T in poses]
 
@@ -305,9 +302,6 @@ class ScanRegistration:
             info = fit_information(src[mask], planes.normals[idx], T, planes.cloud[idx], p,
                                    planes.weights(planes.residuals(src[mask], T, idx)))
         return RegistrationResult(T, n / max(len(src), 1), n, rmse, shift, info)
-
-    def _align(self, target, source, T, voxel, kernel):
-        return self._align_all(target, source, [T], voxel, kernel)[0]
 
     def _align_all(self, target, source, poses, voxel, kernel):
         """One KISS-ICP stage from each pose: the target's voxel map at this stage built once."""

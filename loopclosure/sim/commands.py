@@ -118,6 +118,6 @@ def register(app: typer.Typer) -> None:
             summary = demo_module.run_demo(out, frames=n, seed=demo_module.DEMO_SEED if seed is None else seed,
                                            width=width, height=height, config=cfg, on_frame=on_frame,
                                            on_progress=on_progress, beside=None)
-        precision, recall = ("n/a" if summary[k] is None else f"{summary[k]:.3f}" for k in ("precision", "recall"))
-        console().print(f"{summary['frames']} frames, {summary['loops']} loops: precision {precision}, "
-                        f"recall {recall}, {summary['demo_runtime_s']:.0f} s -> {out}")
+        share = demo_module.format_share
+        console().print(f"{summary['frames']} frames, {summary['loops']} loops: precision {share(summary['precision'])}, "
+                        f"recall {share(summary['recall'])}, {summary['demo_runtime_s']:.0f} s -> {out}")
