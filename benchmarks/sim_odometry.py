@@ -7,7 +7,8 @@ For each simulated sensor (``--lidars``) and seed, a drive of ``--frames`` frame
 KISS-ICP as ``loopclosure slam`` runs it (deskewed with each point's azimuth time, one thread),
 and scored against the ground-truth LiDAR poses: the mean translation error over every segment
 of 100 to 800 m that fits, in percent of its length, and the rotation error in degrees per 100 m
-(KITTI's t_rel and r_rel). Beside them: KISS-ICP's published error on real data for that class
+(KITTI's t_rel and r_rel). ``--traffic`` sets the moving cars per km of street and direction
+(the world's default when not given; several values give one row each). Beside them: KISS-ICP's published error on real data for that class
 of sensor, where one is published in this metric.
 """
 
@@ -23,6 +24,7 @@ import numpy as np
 
 from loopclosure.sim.lidar import Lidar
 from loopclosure.sim.sequence import SimConfig, SimSequence
+from loopclosure.sim.world import WorldParams
 from loopclosure_slam.geometry import relative_drift
 from loopclosure_slam.odometry import LidarOdometry, kiss_config
 
@@ -33,8 +35,9 @@ PUBLISHED = {"hdl64": {"translation_pct": 0.50, "source": "KISS-ICP, RA-L 2023, 
 SEGMENTS_M = (100, 200, 300, 400, 500, 600, 700, 800)
 
 
-def drift(model: str, seed: int, frames: int) -> dict:
-    seq = SimSequence(SimConfig(frames=frames, seed=seed, lidar=Lidar(model=model)))
+def drift(model: str, seed: int, frames: int, traffic_per_km: float) -> dict:
+    world = WorldParams(traffic_per_km=traffic_per_km)
+    seq = SimSequence(SimConfig(frames=frames, seed=seed, lidar=Lidar(model=model), world=world))
     odometry = LidarOdometry(kiss_config(deskew=True))
     estimate, truth = [], []
     t0 = time.perf_counter()
@@ -44,7 +47,7 @@ def drift(model: str, seed: int, frames: int) -> dict:
         truth.append(seq.lidar_pose(i))
     seconds = time.perf_counter() - t0
     score = relative_drift(np.array(estimate), np.array(truth), SEGMENTS_M)
-    return {"lidar": model, "seed": seed, "frames": frames, **{k: round(v, 4) if isinstance(v, float) else v
+    return {"lidar": model, "seed": seed, "frames": frames, "traffic_per_km": traffic_per_km, **{k: round(v, 4) if isinstance(v, float) else v
                                                                for k, v in score.items()},
             "seconds": round(seconds, 1)}
 
@@ -55,12 +58,14 @@ def main() -> None:
     ap.add_argument("--lidars", nargs="*", default=["hdl64", "vlp16"])
     ap.add_argument("--seeds", nargs="*", type=int, default=[0, 11])
     ap.add_argument("--frames", type=int, default=1500)
+    ap.add_argument("--traffic", nargs="*", type=float, default=[WorldParams().traffic_per_km])
     args = ap.parse_args()
     rows = []
     for model in args.lidars:
         for seed in args.seeds:
-            rows.append(drift(model, seed, args.frames))
-            print(json.dumps(rows[-1]), flush=True)
+            for traffic in args.traffic:
+                rows.append(drift(model, seed, args.frames, traffic))
+                print(json.dumps(rows[-1]), flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     result = {"command": "python benchmarks/sim_odometry.py " + " ".join(
         f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"

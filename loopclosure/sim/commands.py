@@ -37,6 +37,9 @@ def register(app: typer.Typer) -> None:
         lidar: bool = typer.Option(True, "--lidar/--no-lidar", help="also write LiDAR scans (velodyne)"),
         workers: int = typer.Option(1, "--workers", "-j", min=1, help="processes rendering frames"),
         lidar_model: str = typer.Option("hdl64", "--lidar-model", help="beam pattern: hdl64 (KITTI's HDL-64E) or vlp16"),
+        traffic: Optional[float] = typer.Option(None, "--traffic", min=0.0,
+                                                help="moving cars per km of street in each direction, 0 for none "
+                                                     "[default: 12, light city traffic]"),
     ) -> None:
         """Generate a synthetic drive in the KITTI layout.
 
@@ -58,8 +61,11 @@ def register(app: typer.Typer) -> None:
 
         if lidar_model not in LIDAR_MODELS:
             raise InputError(f"--lidar-model {lidar_model!r} is not one of: {', '.join(LIDAR_MODELS)}")
+        from .world import WorldParams
+
+        world = WorldParams() if traffic is None else WorldParams(traffic_per_km=traffic)
         seq = SimSequence(SimConfig(frames=frames, seed=seed, width=width, height=height, appearance_change=appearance,
-                                    lidar=Lidar(model=lidar_model)))
+                                    lidar=Lidar(model=lidar_model), world=world))
         if bag is not None:
             from .bag import write_bag
 

@@ -12,16 +12,20 @@ import numpy as np
 
 from ..types import Frame
 from .groundtruth import FacadeViews, LoopCriterion, facade_views, loops_from_views
-from .lidar import Calibration, Lidar, Scan, scan
+from .lidar import Calibration, Lidar, Scan, scan, scan_times
 from .noise import rng_for
 from .render import Camera, CameraImage, Lighting, TextureBank, render
 from .trajectory import DriveParams, Trajectory, drive
 from .ground import GroundParams
+from .props import PROP_RANGE_M
 from .world import World, WorldParams
 
 # vehicle body frame: x forward, y left, z up, origin on the road below the camera
 BODY_FROM_CAMERA_ROTATION = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 LIDAR_FORWARD = -0.27  # the LiDAR sits behind the camera, as on KITTI's car
+# A moving car whose centre is within this far ahead or behind (metres) and to either side of the
+# vehicle's would run into it: it is left out while it is there (traffic does not brake).
+EGO_CLEARANCE_M = (7.0, 2.4)
 
 
 @dataclass(frozen=True)
@@ -163,6 +167,27 @@ class SimSequence:
 
     # --- sensors -------------------------------------------------------------------------
 
+    def world_at(self, i: int, lidar: bool = False) -> World:
+        """The world as frame i finds it: the moving cars within sensor range where they are at its
+        time. For the LiDAR (``lidar=True``) each car is where it was when the spinning head looked
+        its way, up to one revolution earlier."""
+        cars = self.world.traffic
+        if len(cars) == 0:
+            return self.world
+        tr = self.trajectory
+        t = float(tr.t[i])
+        d = cars.centres(t) - np.array([tr.x[i], tr.y[i]])
+        c, s = np.cos(tr.yaw[i]), np.sin(tr.yaw[i])
+        ahead, left = d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
+        clear = (np.abs(ahead) >= EGO_CLEARANCE_M[0]) | (np.abs(left) >= EGO_CLEARANCE_M[1])
+        rows = np.flatnonzero(clear & (np.hypot(d[:, 0], d[:, 1]) < PROP_RANGE_M + 10.0))
+        times: np.ndarray | float = t
+        if lidar and self.lidar.rolling and rows.size:
+            pose = self.lidar_pose(i)
+            local = (np.column_stack([cars.centres(t, rows), np.full(rows.size, pose[2, 3])]) - pose[:3, 3]) @ pose[:3, :3]
+            times = t - (1.0 - scan_times(np.arctan2(local[:, 1], local[:, 0]))) / self.fps
+        return self.world.with_cars(cars.boxes(times, rows), rows)
+
     def lighting(self, i: int) -> Lighting:
         a = self.config.appearance_change
         t = float(self.trajectory.t[i])
@@ -176,12 +201,12 @@ class SimSequence:
         """The camera's view: rendered level at its position and heading, then turned by the
         vehicle's pitch and roll (a pure rotation about the camera centre is a homography)."""
         tr = self.trajectory
-        im = render(self.world, self.bank, self.camera, float(tr.x[i]), float(tr.y[i]), float(tr.yaw[i]),
+        im = render(self.world_at(i), self.bank, self.camera, float(tr.x[i]), float(tr.y[i]), float(tr.yaw[i]),
                     self.lighting(i), rng_for(self.config.seed, 30, i), color=color)
         return _tilt(im, self.camera.K, self.body_from_camera[:3, :3], _level_from_body(self._pitch[i], self._roll[i]))
 
     def scan(self, i: int) -> Scan:
-        return scan(self.world, self.lidar, self.lidar_pose(i), rng_for(self.config.seed, 31, i), self.calibration,
+        return scan(self.world_at(i, lidar=True), self.lidar, self.lidar_pose(i), rng_for(self.config.seed, 31, i), self.calibration,
                     self.lidar_velocity(i), revolution_s=1.0 / self.fps)
 
     def lidar_velocity(self, i: int) -> np.ndarray:

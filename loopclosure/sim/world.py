@@ -7,6 +7,7 @@ World frame: x east, y north, z up, metres.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -14,6 +15,7 @@ import numpy as np
 from .ground import Ground, GroundParams
 from .noise import rng_for
 from .props import box_corners, street_props
+from .traffic import Cars, street_traffic
 
 FRONT, SIDE = 0, 1  # which texture of its building a wall shows
 
@@ -40,6 +42,9 @@ class WorldParams:
     pole_spacing: float = 30.0  # metres between lamp posts along a kerb
     tree_probability: float = 0.5  # of a street side between two crossings being lined with trees
     parking_probability: float = 0.4  # of a street side having cars parked along it
+    # moving cars per kilometre of street in each direction: light city traffic, about one every
+    # 80 m of lane (0: a street with no one else on it)
+    traffic_per_km: float = 12.0
 
 
 @dataclass
@@ -101,6 +106,7 @@ class World:
         self.walls = self._walls()
         self.ground = Ground(p.ground, self.street_x, self.street_y, p.road_half_width, self.seed)
         self.props = self._props()
+        self.traffic: Cars = street_traffic(self.street_x, self.street_y, p.traffic_per_km, self.seed)
 
     # --- the street graph ---------------------------------------------------------------
 
@@ -172,11 +178,20 @@ class World:
         p = self.params
         rows = street_props(self.street_x, self.street_y, p.half_street, p.road_half_width, self.seed,
                             p.tree_probability, p.parking_probability, p.pole_spacing)
-        corners = box_corners(rows)
-        k = np.arange(4)
-        return Walls(p0=corners[:, k].reshape(-1, 2), p1=corners[:, (k + 1) % 4].reshape(-1, 2),
-                     height=np.repeat(rows[:, 6], 4), building=np.repeat(np.arange(len(rows)), 4),
-                     face=np.repeat(rows[:, 0].astype(int), 4), base=np.repeat(rows[:, 5], 4))
+        return _box_walls(rows, np.arange(len(rows)))
+
+    def with_cars(self, boxes: np.ndarray, cars: np.ndarray) -> "World":
+        """This world with moving cars in it: ``boxes`` (rows as ``Cars.boxes`` gives) of the cars
+        ``cars`` (their rows in ``traffic``). Everything else is shared, not copied."""
+        if len(boxes) == 0:
+            return self
+        moving = _box_walls(boxes, len(self.props) // 4 + np.asarray(cars))  # own object ids after the props'
+        out = copy.copy(self)
+        s = self.props
+        out.props = Walls(np.concatenate([s.p0, moving.p0]), np.concatenate([s.p1, moving.p1]),
+                          np.concatenate([s.height, moving.height]), np.concatenate([s.building, moving.building]),
+                          np.concatenate([s.face, moving.face]), np.concatenate([s.base, moving.base]))
+        return out
 
     def bounds(self) -> tuple[float, float, float, float]:
         return float(self.street_x[0]), float(self.street_x[-1]), float(self.street_y[0]), float(self.street_y[-1])
@@ -184,7 +199,16 @@ class World:
     def describe(self) -> dict:
         """The few numbers that rebuild this world."""
         return {"seed": self.seed, "params": asdict(self.params), "buildings": len(self.buildings),
-                "walls": len(self.walls), "props": len(self.props) // 4}
+                "walls": len(self.walls), "props": len(self.props) // 4, "cars": len(self.traffic)}
+
+
+def _box_walls(rows: np.ndarray, ids: np.ndarray) -> Walls:
+    """The four walls of each box row (``props.street_props``' layout), object ``ids[k]`` for row k."""
+    corners = box_corners(rows)
+    k = np.arange(4)
+    return Walls(p0=corners[:, k].reshape(-1, 2), p1=corners[:, (k + 1) % 4].reshape(-1, 2),
+                 height=np.repeat(rows[:, 6], 4), building=np.repeat(ids, 4),
+                 face=np.repeat(rows[:, 0].astype(int), 4), base=np.repeat(rows[:, 5], 4))
 
 
 def _block_span(streets: np.ndarray, k: int, half_street: float, depth: float) -> tuple[float, float]:
