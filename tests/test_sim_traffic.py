@@ -97,3 +97,23 @@ def test_the_camera_shows_the_cars_ahead(seq: SimSequence) -> None:
     changed = moving.labels != empty.labels
     assert changed.sum() > 20
     assert np.all(moving.labels[changed] == tx.PROP)  # a car drawn in front of what was there
+
+
+def test_sim_writes_the_traffic_it_was_given_and_rebuilds_it(tmp_path, capsys) -> None:
+    import json
+
+    from loopclosure.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "--frames", "3", "--size", "64x48", "--no-lidar", "--no-color", "--traffic", "-1",
+              "--out", str(tmp_path / "bad")])
+    assert exc.value.code != 0 and "--traffic" in capsys.readouterr().err
+    assert not (tmp_path / "bad" / "world.json").exists()
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "--frames", "3", "--size", "64x48", "--no-lidar", "--no-color", "--traffic", "30",
+              "--out", str(tmp_path / "s")])
+    assert exc.value.code == 0
+    meta = json.loads((tmp_path / "s" / "world.json").read_text())
+    assert meta["config"]["world"]["traffic_per_km"] == 30.0
+    rebuilt = SimSequence(SimConfig.from_dict(meta["config"]))
+    assert meta["world"]["cars"] == len(rebuilt.world.traffic) > 0
