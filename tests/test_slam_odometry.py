@@ -16,13 +16,15 @@ def _frame_errors(poses, truth) -> np.ndarray:
                      for k in range(1, len(truth))])
 
 
-def test_mean_motion_is_the_constant_motion_halfway():
+def test_mean_motion_is_the_constant_motion_of_the_mean_twist():
     from loopclosure_slam.geometry import make_pose
     from loopclosure_slam.odometry import mean_motion
 
     a = make_pose(np.eye(3), [1.0, 0.0, 0.0])
     b = make_pose(np.eye(3), [3.0, 0.0, 0.0])
+    c = make_pose(np.eye(3), [5.0, 3.0, 0.0])
     assert np.allclose(mean_motion(a, b), make_pose(np.eye(3), [2.0, 0.0, 0.0]))
+    assert np.allclose(mean_motion(a, b, c), make_pose(np.eye(3), [3.0, 1.0, 0.0]))
     assert np.allclose(mean_motion(a, a), a)
 
 
@@ -45,6 +47,6 @@ def test_deskewing_with_the_mean_motion_damps_the_ringing_through_a_turn():
         kiss_poses.append(kiss.last_pose.copy())
     rms = {name: float(np.sqrt(np.mean(_frame_errors(p, truth) ** 2)))
            for name, p in (("ours", ours_poses), ("kiss", kiss_poses))}
-    # measured: 0.16 m against 0.32 m (KISS-ICP's step reaches 0.86 m in one frame after the turn)
+    # measured: 0.12 m against 0.32 m (KISS-ICP's step reaches 0.86 m in one frame after the turn, ours 0.43 m)
     assert rms["ours"] < 0.7 * rms["kiss"], rms
     assert rms["ours"] < 0.25, rms

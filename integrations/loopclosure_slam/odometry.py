@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -9,6 +10,9 @@ from kiss_icp.config import load_config
 from kiss_icp.kiss_icp import KissICP
 
 from .geometry import orthonormalize, relative, rotation_angle_deg
+
+# A skewed scan is deskewed with the mean of the last this many frame motions (see LidarOdometry).
+DESKEW_MOTIONS = 4
 
 
 @dataclass(frozen=True)
@@ -49,12 +53,11 @@ def azimuth_times(points: np.ndarray) -> np.ndarray:
     return 0.5 * (1.0 - np.arctan2(points[:, 1], points[:, 0]) / np.pi)
 
 
-def mean_motion(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The constant motion halfway between two frame motions (their mean twist)."""
+def mean_motion(*motions: np.ndarray) -> np.ndarray:
+    """The constant motion whose twist is the mean of the frame motions' twists."""
     import gtsam
 
-    xi = 0.5 * (np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(orthonormalize(a))))
-                + np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(orthonormalize(b)))))
+    xi = np.mean([np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(orthonormalize(m)))) for m in motions], axis=0)
     return gtsam.Pose3.Expmap(xi).matrix()
 
 
@@ -73,7 +76,7 @@ class LidarOdometry:
     def __init__(self, config=None) -> None:
         self.config = config or kiss_config()
         self._icp = KissICP(self.config)
-        self._previous_delta = np.eye(4)  # the motion of the frame before the last one
+        self._motions = deque([np.eye(4)], maxlen=DESKEW_MOTIONS)  # the last frames' motions
         self._last: tuple | None = None  # the last scan: its points, point times and preprocessed frame
 
     def step(self, points: np.ndarray, timestamps: np.ndarray | None = None) -> np.ndarray:
@@ -90,7 +93,7 @@ class LidarOdometry:
         else:
             stamps = np.zeros(len(points))
         icp = self._icp
-        frame = icp.preprocessor.preprocess(points, stamps, mean_motion(icp.last_delta, self._previous_delta))
+        frame = icp.preprocessor.preprocess(points, stamps, mean_motion(*self._motions))
         source, frame_downsample = icp.voxelize(frame)
         sigma = icp.adaptive_threshold.get_threshold()
         initial_guess = icp.last_pose @ icp.last_delta
@@ -99,8 +102,8 @@ class LidarOdometry:
                                                         max_correspondance_distance=3 * sigma, kernel=sigma)
         icp.adaptive_threshold.update_model_deviation(np.linalg.inv(initial_guess) @ new_pose)
         icp.local_map.update(frame_downsample, new_pose)
-        self._previous_delta = icp.last_delta
         icp.last_delta = np.linalg.inv(icp.last_pose) @ new_pose
+        self._motions.append(icp.last_delta)
         icp.last_pose = new_pose
         self._last = (points, stamps, frame)
         return icp.last_pose.copy()
