@@ -8,8 +8,8 @@ KISS-ICP as ``loopclosure slam`` runs it (deskewed with each point's azimuth tim
 and scored against the ground-truth LiDAR poses: the mean translation error over every segment
 of 100 to 800 m that fits, in percent of its length, and the rotation error in degrees per 100 m
 (KITTI's t_rel and r_rel). ``--traffic`` sets the moving cars per km of street and direction
-(the world's default when not given; several values give one row each). Beside them: KISS-ICP's published error on real data for that class
-of sensor, where one is published in this metric.
+(the world's default when not given; several values give one row each). Beside them: KISS-ICP's
+published error on real data for that class of sensor, where one is published in this metric.
 """
 
 from __future__ import annotations
@@ -47,8 +47,8 @@ def drift(model: str, seed: int, frames: int, traffic_per_km: float) -> dict:
         truth.append(seq.lidar_pose(i))
     seconds = time.perf_counter() - t0
     score = relative_drift(np.array(estimate), np.array(truth), SEGMENTS_M)
-    return {"lidar": model, "seed": seed, "frames": frames, "traffic_per_km": traffic_per_km, **{k: round(v, 4) if isinstance(v, float) else v
-                                                               for k, v in score.items()},
+    scores = {k: round(v, 4) if isinstance(v, float) else v for k, v in score.items()}
+    return {"lidar": model, "seed": seed, "frames": frames, "traffic_per_km": traffic_per_km, **scores,
             "seconds": round(seconds, 1)}
 
 

@@ -184,7 +184,8 @@ class SimSequence:
         times: np.ndarray | float = t
         if lidar and self.lidar.rolling and rows.size:
             pose = self.lidar_pose(i)
-            local = (np.column_stack([cars.centres(t, rows), np.full(rows.size, pose[2, 3])]) - pose[:3, 3]) @ pose[:3, :3]
+            centres = np.column_stack([cars.centres(t, rows), np.full(rows.size, pose[2, 3])])
+            local = (centres - pose[:3, 3]) @ pose[:3, :3]
             times = t - (1.0 - scan_times(np.arctan2(local[:, 1], local[:, 0]))) / self.fps
         return self.world.with_cars(cars.boxes(times, rows), rows)
 
@@ -206,8 +207,8 @@ class SimSequence:
         return _tilt(im, self.camera.K, self.body_from_camera[:3, :3], _level_from_body(self._pitch[i], self._roll[i]))
 
     def scan(self, i: int) -> Scan:
-        return scan(self.world_at(i, lidar=True), self.lidar, self.lidar_pose(i), rng_for(self.config.seed, 31, i), self.calibration,
-                    self.lidar_velocity(i), revolution_s=1.0 / self.fps)
+        return scan(self.world_at(i, lidar=True), self.lidar, self.lidar_pose(i), rng_for(self.config.seed, 31, i),
+                    self.calibration, self.lidar_velocity(i), revolution_s=1.0 / self.fps)
 
     def lidar_velocity(self, i: int) -> np.ndarray:
         """The LiDAR's twist over the revolution that ends at frame i (rotation, then translation,
