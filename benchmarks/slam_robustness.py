@@ -205,6 +205,8 @@ def main() -> None:
                         extra = {"pcm_kept": len(result.pcm_kept), "inliers": len(result.inliers),
                                  "false_inliers": int(np.sum(result.inliers >= len(loops))),
                                  "true_inliers": int(np.sum(result.inliers < len(loops))),
+                                 "unsupported": len(result.unsupported),
+                                 "true_unsupported": int(np.sum(result.unsupported < len(loops))),
                                  "start_kernel": result.start_kernel,
                                  "stage_seconds": {k: round(v, 3) for k, v in result.seconds.items()}}
                     else:

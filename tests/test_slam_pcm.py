@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from loopclosure_slam import batched_se as se
-from loopclosure_slam.backend import BackendParams, solve_pcm
+from loopclosure_slam.backend import BackendParams, solve_pcm, supported
 from loopclosure_slam.clique import is_clique, max_clique
 from loopclosure_slam.geometry import ate_rmse
 from loopclosure_slam.pcm import PcmParams, consistent_loops, mahalanobis_sq, odometry_chain
@@ -245,5 +245,49 @@ def test_back_end_without_loops_and_with_bad_input():
                   list(range(len(truth))))
     with pytest.raises(ValueError, match="inlier_probability"):
         BackendParams(inlier_probability=1.0)
+    with pytest.raises(ValueError, match="support_radius"):
+        BackendParams(support_radius=-1)
     with pytest.raises(ValueError, match="pair_probability"):
         PcmParams(pair_probability=0.0)
+
+
+def test_supported_needs_another_loop_near_each_end():
+    i, j = np.array([0, 2, 40, 10]), np.array([50, 53, 90, 100])
+    kept = np.ones(4, dtype=bool)
+    # loops 0 and 1 support each other at both ends; loop 2 has no neighbour at 90, loop 3 none at all
+    assert supported(i, j, kept, radius=5).tolist() == [True, True, False, False]
+    # a refused loop supports nothing: without loop 1, loop 0 is alone too
+    assert supported(i, j, np.array([True, False, True, True]), radius=5).tolist() == [False, True, False, False]
+    # a loop's own two ends, near each other, do not support it
+    assert supported(np.array([0]), np.array([3]), np.ones(1, dtype=bool), radius=5).tolist() == [False]
+
+
+def test_a_false_loop_that_alone_reaches_a_stretch_is_refused():
+    """A false loop to a stretch of trajectory no other loop reaches bends that stretch at less cost
+    than truncated least squares charges for refusing it; the support test refuses it."""
+    rng = np.random.default_rng(5)
+    truth, odometry, loops, noise = square_laps(2, rng)
+    # a tail driven straight on after the laps, which no true loop reaches
+    for _ in range(60):
+        truth.append(truth[-1].compose(gtsam.Pose2(1.0, 0.0, 0.0)))
+        odometry.append(gtsam.BetweenFactorPose2(len(truth) - 2, len(truth) - 1, truth[-2].between(truth[-1]).compose(
+            gtsam.Pose2.Expmap(rng.normal(0, ODOMETRY_SIGMAS_2D))), odometry[0].noiseModel()))
+    n = len(truth)
+    # from a pose of the first lap to the tail's end, 3 m beside where it truly is
+    a, b = 4, n - 1
+    false = gtsam.BetweenFactorPose2(a, b, truth[a].between(truth[b]).compose(gtsam.Pose2(0.0, 3.0, 0.0)), noise)
+    initial = dead_reckoning(odometry, 2)
+    gt = positions(_values(truth), n, 2)
+    without = solve_pcm([prior(2)], odometry, loops + [false], initial, list(range(n)),
+                        BackendParams(support_radius=None))
+    result = solve_pcm([prior(2)], odometry, loops + [false], initial, list(range(n)))
+    clean = solve_pcm([prior(2)], odometry, loops, initial, list(range(n)))
+    assert len(loops) in without.inliers  # consistent with everything, and cheaper to fit than to refuse
+    assert len(loops) in result.unsupported and len(loops) not in result.inliers
+    assert result.unsupported.tolist() == [len(loops)]  # every true loop has a neighbour
+    # the false loop pulls the tail's end metres away from the solution without it; refused, it moves nothing
+    end = lambda r: np.array([r.values.atPose2(b).x(), r.values.atPose2(b).y()])  # noqa: E731
+    assert np.linalg.norm(end(without) - end(clean)) > 1.0
+    assert np.linalg.norm(end(result) - end(clean)) < 0.01
+    assert ate_rmse(positions(result.values, n, 2), gt) == pytest.approx(ate_rmse(positions(clean.values, n, 2), gt),
+                                                                            rel=1e-3)

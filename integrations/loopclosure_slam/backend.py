@@ -11,6 +11,13 @@
    This is the fixed point GNC's truncated least squares ends in, reached from a start that is
    already near it, so it costs a few LM solves; a loop PCM refused comes back when it fits (the
    clique heuristic misses a few true loops) and a false loop PCM let through drops out.
+4. Support: a loop is kept only where each of its two ends lies within ``SUPPORT_RADIUS``
+   keyframes of an end of another kept loop; one that is alone at an end is refused and step 3
+   runs again without it. Nothing else measures the stretch of trajectory around that end
+   against the map, so a false loop there bends it at almost no cost (Vertigo's ringCity at 50 %
+   false loops: one false loop to a stretch no true loop reaches raises the odometry's chi-square
+   by 4, less than the 11.3 at which TLS truncates it, and triples the ATE). A true revisit is
+   seen on consecutive keyframes, so its loops support each other.
 
 The TLS cost, the inlier threshold and GNC's default agree: a loop is an inlier when its
 chi-square is below the quantile at ``INLIER_PROBABILITY`` for its dimension.
@@ -36,6 +43,10 @@ START_KERNELS = ("cauchy", "dcs")
 # The inlier set of the TLS refinement settles in one or two rounds on every Vertigo graph;
 # the bound only stops a set that oscillates.
 MAX_REFINEMENTS = 10
+# Keyframes between a loop's end and another loop's end that still support it. On the Vertigo
+# graphs every true loop has such a neighbour within 3 poses at both ends (manhattan: 99.9 %,
+# city10000: all within 3).
+SUPPORT_RADIUS = 5
 LM_MAX_ITERATIONS = 100
 
 
@@ -46,6 +57,8 @@ class BackendParams:
     start_kernels: tuple[str, ...] = START_KERNELS
     max_refinements: int = MAX_REFINEMENTS
     max_iterations: int = LM_MAX_ITERATIONS
+    support_radius: int | None = SUPPORT_RADIUS  # None: no support test
+
 
     def __post_init__(self) -> None:
         if not 0.0 < self.inlier_probability < 1.0:
@@ -56,6 +69,8 @@ class BackendParams:
             RobustKernel(name)  # raises on an unknown name
         if self.max_refinements < 1 or self.max_iterations < 1:
             raise ValueError("max_refinements and max_iterations must be at least 1")
+        if self.support_radius is not None and self.support_radius < 0:
+            raise ValueError(f"support_radius must be at least 0 or None, not {self.support_radius}")
 
 
 @dataclass
@@ -63,6 +78,7 @@ class BackendResult:
     values: gtsam.Values
     pcm_kept: np.ndarray  # positions (in ``loops``) of the loops PCM kept
     inliers: np.ndarray  # positions of the loops in the final solve
+    unsupported: np.ndarray  # positions of the loops refused for want of support (step 4)
     start_kernel: str  # the robust start the refinement began from ("" without loops)
     seconds: dict[str, float] = field(default_factory=dict)  # per stage
 
@@ -85,7 +101,8 @@ def solve_pcm(anchors: Sequence, odometry: Sequence, loops: Sequence, initial: g
     seconds: dict[str, float] = {}
     if not loops:
         values = _lm(fixed, initial, params.max_iterations)
-        return BackendResult(values, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), "", seconds)
+        none = np.zeros(0, dtype=np.int64)
+        return BackendResult(values, none, none, none, "", seconds)
     t0 = time.perf_counter()
     chain = odometry_chain(*_odometry_arrays(odometry, keys))
     position = {k: n for n, k in enumerate(keys)}
@@ -109,18 +126,46 @@ def solve_pcm(anchors: Sequence, odometry: Sequence, loops: Sequence, initial: g
     seconds["robust_start"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    refused = np.zeros(len(loops), dtype=bool)
     inliers = _chi2(loops, values) <= thresholds
+    for _ in range(params.max_refinements):
+        values, inliers = _refine(fixed, loops, values, inliers, refused, thresholds, params)
+        alone = np.zeros(len(loops), dtype=bool) if params.support_radius is None else \
+            inliers & ~supported(i, j, inliers, params.support_radius)
+        if not alone.any():
+            break
+        refused |= alone
+        inliers &= ~refused
+    seconds["tls_refinement"] = time.perf_counter() - t0
+    return BackendResult(values, kept, np.flatnonzero(inliers), np.flatnonzero(refused), start_kernel, seconds)
+
+
+def _refine(fixed: gtsam.NonlinearFactorGraph, loops: Sequence, values: gtsam.Values, inliers: np.ndarray,
+            refused: np.ndarray, thresholds: np.ndarray, params: BackendParams) -> tuple[gtsam.Values, np.ndarray]:
+    """Step 3: solve with the inlier loops as Gaussians until the inlier set settles."""
     for _ in range(params.max_refinements):
         graph = fixed.clone()
         for n in np.flatnonzero(inliers):
             graph.add(loops[n])
         values = _lm(graph, values, params.max_iterations)
-        now = _chi2(loops, values) <= thresholds
+        now = (_chi2(loops, values) <= thresholds) & ~refused
         if np.array_equal(now, inliers):
             break
         inliers = now
-    seconds["tls_refinement"] = time.perf_counter() - t0
-    return BackendResult(values, kept, np.flatnonzero(inliers), start_kernel, seconds)
+    return values, inliers
+
+
+def supported(i: np.ndarray, j: np.ndarray, kept: np.ndarray, radius: int) -> np.ndarray:
+    """Per loop i->j (keyframe positions), whether each of its ends lies within ``radius`` of an end
+    of another loop among ``kept``."""
+    ends = np.sort(np.concatenate([i[kept], j[kept]]))
+    # a kept loop's own ends are in its windows too: the end itself, and the other one if it is near
+    own = np.where(kept, 1 + (np.abs(i - j) <= radius), 0)
+
+    def near(x: np.ndarray) -> np.ndarray:
+        return np.searchsorted(ends, x + radius, "right") - np.searchsorted(ends, x - radius, "left") - own > 0
+
+    return near(i) & near(j)
 
 
 def tls_cost(fixed: gtsam.NonlinearFactorGraph, loops: Sequence, values: gtsam.Values,

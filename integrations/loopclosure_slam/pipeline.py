@@ -159,7 +159,8 @@ def _backend_summary(graph: PoseGraph) -> dict:
     result = graph.last_backend
     if result is None:
         return {}
-    return {"batch_loops_consistent": len(result.pcm_kept), "batch_loops_inliers": len(result.inliers)}
+    return {"batch_loops_consistent": len(result.pcm_kept), "batch_loops_inliers": len(result.inliers),
+            "batch_loops_unsupported": len(result.unsupported)}
 
 
 def _to_camera(poses: np.ndarray, T_cam_velo: np.ndarray) -> np.ndarray:
