@@ -247,17 +247,19 @@ def table(rows: list[dict]) -> str:
 
 
 def default_table(rows: list[dict]) -> str:
-    """Markdown: the default back end against the outlier-free solution, with its wall time."""
-    lines = ["| dataset | false loops | outlier-free ATE (m) | pcm ATE (m) | ratio | within 1.2x | pcm seconds |",
-             "|---|---|---|---|---|---|---|"]
+    """Markdown: the default back end against the outlier-free solution (mean over the seeds, and the
+    worst seed's ratio, which the 1.2x target is judged on), with its wall time."""
+    lines = ["| dataset | false loops | seeds | outlier-free ATE (m) | pcm ATE (m) | ratio | worst seed's ratio | "
+             "within 1.2x | pcm seconds |", "|---|---|---|---|---|---|---|---|---|"]
     for ds, frac in _row_keys(rows):
         sel = [r for r in rows if r["dataset"] == ds and r["outlier_fraction"] == frac and r["kernel"] == "pcm"]
         if not sel:
             continue
         free, ate = sel[0]["outlier_free_ate_m"], float(np.mean([r["ate_m"] for r in sel]))
         ratio = ate / free if free > 0 else float("nan")
-        lines.append(f"| {ds} | {int(frac * 100)} % | {free:.3f} | {ate:.3f} | {ratio:.2f} | "
-                     f"{'yes' if ratio <= 1.2 else 'no'} | {np.mean([r['seconds'] for r in sel]):.1f} |")
+        worst = max(r["ate_m"] for r in sel) / free if free > 0 else float("nan")
+        lines.append(f"| {ds} | {int(frac * 100)} % | {len(sel)} | {free:.3f} | {ate:.3f} | {ratio:.2f} | {worst:.2f} | "
+                     f"{'yes' if worst <= 1.2 else 'no'} | {np.mean([r['seconds'] for r in sel]):.1f} |")
     return "\n".join(lines)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -60,7 +62,7 @@ def test_a_frame_has_the_cars_in_range_and_none_inside_the_vehicle(seq: SimSeque
         assert np.all(np.hypot(d[:, 0], d[:, 1]) < 60.0)
     assert seen > 10
     empty = SimSequence(SimConfig(frames=20, seed=4, width=160, height=120,
-                                  world=WorldParams(**{**SMALL.__dict__, "traffic_per_km": 0.0})))
+                                  world=dataclasses.replace(SMALL, traffic_per_km=0.0)))
     assert empty.world_at(10) is empty.world and len(empty.world.traffic) == 0
 
 
@@ -92,7 +94,7 @@ def test_the_camera_shows_the_cars_ahead(seq: SimSequence) -> None:
     i = max(range(len(seq)), key=ahead)
     assert ahead(i) > 0
     still = SimSequence(SimConfig(frames=150, seed=4, width=160, height=120, lidar=QUIET,
-                                  world=WorldParams(**{**SMALL.__dict__, "traffic_per_km": 0.0})))
+                                  world=dataclasses.replace(SMALL, traffic_per_km=0.0)))
     moving, empty = seq.image(i), still.image(i)
     changed = moving.labels != empty.labels
     assert changed.sum() > 20
