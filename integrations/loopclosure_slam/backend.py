@@ -11,7 +11,7 @@
    This is the fixed point GNC's truncated least squares ends in, reached from a start that is
    already near it, so it costs a few LM solves; a loop PCM refused comes back when it fits (the
    clique heuristic misses a few true loops) and a false loop PCM let through drops out.
-4. Support: a loop is kept only where each of its two ends lies within ``SUPPORT_RADIUS``
+4. Support: a loop is kept only where each of its two ends lies within ``support_radius``
    keyframes of an end of another kept loop; one that is alone at an end is refused and step 3
    runs again without it. Nothing else measures the stretch of trajectory around that end
    against the map, so a false loop there bends it at almost no cost (Vertigo's ringCity at 50 %
@@ -44,8 +44,8 @@ START_KERNELS = ("cauchy", "dcs")
 # the bound only stops a set that oscillates.
 MAX_REFINEMENTS = 10
 # Keyframes between a loop's end and another loop's end that still support it. On the Vertigo
-# graphs every true loop has such a neighbour within 3 poses at both ends (manhattan: 99.9 %,
-# city10000: all within 3).
+# graphs every true loop has another loop's end within 5 poses of both its ends (within 3: all but
+# 2 of manhattan's 2,099).
 SUPPORT_RADIUS = 5
 LM_MAX_ITERATIONS = 100
 
@@ -58,7 +58,6 @@ class BackendParams:
     max_refinements: int = MAX_REFINEMENTS
     max_iterations: int = LM_MAX_ITERATIONS
     support_radius: int | None = SUPPORT_RADIUS  # None: no support test
-
 
     def __post_init__(self) -> None:
         if not 0.0 < self.inlier_probability < 1.0:
@@ -136,6 +135,8 @@ def solve_pcm(anchors: Sequence, odometry: Sequence, loops: Sequence, initial: g
             break
         refused |= alone
         inliers &= ~refused
+    else:  # the bound was reached with loops just refused: the solution without them
+        values, inliers = _refine(fixed, loops, values, inliers, refused, thresholds, params)
     seconds["tls_refinement"] = time.perf_counter() - t0
     return BackendResult(values, kept, np.flatnonzero(inliers), np.flatnonzero(refused), start_kernel, seconds)
 
