@@ -26,8 +26,8 @@ class DetectorConfig(_Section):
     t_llc: float = Field(0.65, ge=0, le=1, description="location proposal threshold on 1 - normalised distance")
     max_proposals: int | None = Field(
         3, ge=1, description="search at most this many of the proposed locations, the most similar (plus the "
-        "active one, and those of a tracked revisit or followed belief), so the search per frame stops growing "
-        "with the map; None: every location above t_llc (HTMap)")
+        "active one, those of a tracked revisit or followed belief, and those proposed by words), so the search "
+        "per frame stops growing with the map; None: every location above t_llc (HTMap)")
     ratio: float = Field(0.8, gt=0, le=1, description="nearest-neighbour ratio test")
     t_inliers: int | None = Field(
         None, ge=8, description="epipolar inliers that accept a loop on one frame's evidence; None: the features "
@@ -61,11 +61,11 @@ class DetectorConfig(_Section):
     location_update: Literal["pairwise", "members"] = Field(
         "pairwise", description="pairwise: L = (L + g) / 2 (the study); members: mean of all member images"
     )
-    word_proposals: int = Field(
-        0, ge=0, description="also search this many locations whose bag of the index's shared words is most like "
+    word_proposals: int | None = Field(
+        None, ge=0, description="also search this many locations whose bag of the index's shared words is most like "
         "the frame's (TF-IDF cosine over the images old enough to be candidates; loopclosure.words), so a revisit "
-        "the global descriptor ranks low is still searched; needs an index with shared words (obindex-ivf, "
-        "float-index); 0: none (HTMap)")
+        "the global descriptor ranks low is still searched; a number needs an index with shared words (obindex-ivf, "
+        "float-index); None: one where the index has shared words, else none; 0: none (HTMap)")
     follow_belief: int = Field(
         0, ge=0, description="also search the locations of the filter's most probable image and this many images "
         "after it, so a revisit being tracked survives a weak proposal; 0: HTMap")

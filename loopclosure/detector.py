@@ -87,6 +87,19 @@ def _check_kinds(features: LocalFeatures, plugin, what: str, name: str) -> None:
             f"{features.descriptor_kind} descriptors (loopclosure plugins)")
 
 
+def _word_proposals(configured: int | None, index, name: str, flat: bool) -> int:
+    """Locations proposed by words per frame: as configured, or for None one where the index has words
+    (none in a flat search, which searches its one location anyway)."""
+    if flat:
+        return 0
+    if configured is None:
+        return 1 if isinstance(index, WordIndex) else 0
+    if configured and not isinstance(index, WordIndex):
+        raise ConfigError(f"detector.word_proposals needs an index with shared words (obindex-ivf, "
+                          f"float-index); index plugin {name!r} has none")
+    return configured
+
+
 DESCRIBE_STAGES = STAGES[:2]  # what describing a frame computes, each a plugin call
 
 
@@ -128,10 +141,8 @@ class LoopDetector:
         # every location's index comes from this plugin: what it can do is asked once
         self._restorable, self._shrinkable = isinstance(probe, RestorableIndex), isinstance(probe, ShrinkableIndex)
         self.words: LocationWords | None = None  # the locations' bags of shared words, for word proposals
-        if c.detector.word_proposals:
-            if not isinstance(probe, WordIndex):
-                raise ConfigError(f"detector.word_proposals needs an index with shared words (obindex-ivf, "
-                                  f"float-index); index plugin {self._index_spec.name!r} has none")
+        self.word_proposals = _word_proposals(c.detector.word_proposals, probe, self._index_spec.name, c.detector.flat)
+        if self.word_proposals:
             self._word_source = probe  # empty: it only assigns descriptors to the shared words
             self.words = LocationWords(probe.vocabulary_size)
         self.params = c.detector
@@ -320,7 +331,7 @@ class LoopDetector:
                     extra |= set(self.map.image_location[expected[0]:expected[1] + 1])
                 if self.words is not None:  # places the frame's local features recall
                     self.words.admit(eligible)
-                    extra |= set(self.words.most_similar(frame_words, p.word_proposals))
+                    extra |= set(self.words.most_similar(frame_words, self.word_proposals))
                 if extra:
                     proposals = sorted(set(proposals) | extra)
         with _timed(timings, "search"):

@@ -142,9 +142,10 @@ def test_nearest_image_chi_squared_equals_the_exact_distance():
 
 def test_max_proposals_bounds_the_locations_searched():
     frames, positions = panorama_sequence()
-    # without temporal consistency: a tracked revisit's locations are searched on top of the proposals
+    # without temporal consistency: a tracked revisit's locations are searched on top of the proposals,
+    # and without word proposals, which add theirs
     capped = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=2,
-                                 consistency="false"))
+                                 consistency="false", word_proposals=0))
     results = [capped.process(img) for img in frames]
     assert len(capped.map) > 5
     assert max(len(r.candidate_locations) for r in results) <= 3  # two most similar, plus the active one
@@ -189,8 +190,10 @@ class NoiseDescriptor:
 
 
 def revisit_loops_with_an_uninformative_descriptor(**detector) -> int:
-    """Loops found over the revisit when the global descriptor proposes one random location per frame."""
+    """Loops found over the revisit when the global descriptor proposes one random location per frame
+    (and, unless asked for, no location is proposed by its words)."""
     frames, positions = panorama_sequence()
+    detector = {"word_proposals": 0, **detector}
     det = LoopDetector(config(recent_window=10, t_inliers=30, max_location_images=4, max_proposals=1,
                               location_distance="descriptor", t_nn="descriptor", **detector),
                        descriptor=NoiseDescriptor())
@@ -206,6 +209,12 @@ def test_following_the_belief_keeps_tracking_a_revisit_the_descriptor_does_not_p
     alone = revisit_loops_with_an_uninformative_descriptor(consistency="false")
     followed = revisit_loops_with_an_uninformative_descriptor(consistency="false", follow_belief=5)
     assert followed >= 0.8 * REVISITS and followed >= 2 * alone, (alone, followed)
+
+
+def test_word_proposals_find_the_revisit_the_descriptor_does_not_propose():
+    alone = revisit_loops_with_an_uninformative_descriptor(consistency="false")
+    by_words = revisit_loops_with_an_uninformative_descriptor(consistency="false", word_proposals=1)
+    assert by_words >= 0.8 * REVISITS and by_words >= 2 * alone, (alone, by_words)
 
 
 def test_a_verified_revisit_is_searched_where_it_goes_on():

@@ -76,6 +76,14 @@ def test_an_index_without_shared_words_is_refused_by_name():
         LoopDetector(load_config(None, ["index.name=obindex", "word_proposals=1"]))
 
 
+def test_by_default_one_location_is_proposed_by_words_where_the_index_has_them():
+    assert LoopDetector(load_config(None, [])).word_proposals == 1  # auto: obindex-ivf
+    without = LoopDetector(load_config(None, ["index.name=obindex"]))
+    assert without.word_proposals == 0 and without.words is None
+    assert LoopDetector(load_config("htmap", [])).word_proposals == 0
+    assert LoopDetector(load_config(None, ["flat=true"])).words is None
+
+
 def _bags(det):
     n = len(det.map.locations)
     return det.words.counted, det.words.counts[:n].tolist(), det.words.image_frequency.tolist()

@@ -8,6 +8,9 @@ detector:
   location_distance: descriptor
   # every location above t_llc is searched; the default searches the three most similar
   max_proposals: null
+  # only the global descriptor proposes locations; the default also searches the one whose bag of
+  # the index's shared words is most like the frame's
+  word_proposals: 0
   # every loop on one frame's evidence; the default also accepts weaker matches that consecutive
   # frames agree on (loopclosure.consistency)
   consistency: false
