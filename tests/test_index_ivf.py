@@ -146,6 +146,19 @@ def test_postings_score_equals_tf_idf_over_all_pairs():
     assert np.allclose(p.score(votes), expected)
 
 
+def test_postings_hold_images_past_the_narrow_range():
+    """A flat search's one location outgrows 16-bit image numbers: they widen, the scores stay exact."""
+    p = Postings()
+    p.new_words(3)
+    n = 40_000
+    for i in range(n):
+        p.add_distinct(np.array([0, 1 + i % 2]))
+    assert p.pair_image.data.dtype == np.int32
+    scores = p.score(np.array([2]))
+    idf = np.log((1 + n) / (n // 2))
+    assert scores[n - 1] == pytest.approx(idf) and scores[n - 2] == 0 and np.count_nonzero(scores) == n // 2
+
+
 def test_add_after_a_search_equals_an_add_without_one():
     """The merge step reuses the frame's search when it can; a rebuild that never searched agrees."""
     images, rng = sequence(8, images=15)

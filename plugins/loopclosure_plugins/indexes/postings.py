@@ -34,6 +34,10 @@ class Growable:
         if self.data.size > self.size:
             self.data = self.data[: self.size].copy()
 
+    def widen(self, dtype) -> None:
+        """Hold wider values from now on (the stored ones are kept)."""
+        self.data = self.data.astype(dtype)
+
     @property
     def view(self) -> np.ndarray:
         return self.data[: self.size]
@@ -50,7 +54,9 @@ class Postings:
         self.images = 0  # local images 0..images-1
         self.df = Growable(np.int32)  # images per word
         self.head = Growable(np.int32, fill=-1)  # newest pair of each word, -1 for none
-        self.pair_image = Growable(np.int32)
+        # the image of each pair: int16 while the location's images fit (a location of the hierarchy
+        # holds at most a few hundred), 2 bytes per pair fewer; a flat search's one location widens it
+        self.pair_image = Growable(np.int16)
         self.pair_next = Growable(np.int32, fill=-1)  # the word's previous pair
 
     @property
@@ -72,6 +78,8 @@ class Postings:
         """Record that the next local image holds the distinct, ascending words ``unique``."""
         local = self.images
         self.images += 1
+        if local > np.iinfo(self.pair_image.data.dtype).max:
+            self.pair_image.widen(np.int32)
         if unique.size == 0:
             return
         start = self.pair_image.size
