@@ -54,8 +54,8 @@ class Postings:
         self.images = 0  # local images 0..images-1
         self.df = Growable(np.int32)  # images per word
         self.head = Growable(np.int32, fill=-1)  # newest pair of each word, -1 for none
-        # the image of each pair: int16 while the location's images fit (a location of the hierarchy
-        # holds at most a few hundred), 2 bytes per pair fewer; a flat search's one location widens it
+        # the image of each pair: int16 while the location's images fit (500 by default, 200 in the
+        # large-scale preset), 2 bytes per pair fewer; a larger one, as a flat search's, widens it
         self.pair_image = Growable(np.int16)
         self.pair_next = Growable(np.int32, fill=-1)  # the word's previous pair
 
