@@ -27,6 +27,10 @@ class ImageDescriptors:
         self._rows = np.zeros((0, 0), dtype=np.float32)
         self._sq = np.zeros(0, dtype=np.float32)
         self.location = np.zeros(0, dtype=np.int64)
+        # where each run of consecutive images in one location starts: a drive stays in a location
+        # for many frames, so the runs are far fewer than the images
+        self._run_starts: list[int] = []
+        self._run_arrays: tuple[np.ndarray, np.ndarray] | None = None  # (starts, locations), built on demand
 
     def append(self, g: np.ndarray, location: int) -> None:
         if self.n == len(self._rows):  # amortised growth: double the capacity
@@ -42,7 +46,28 @@ class ImageDescriptors:
         row = self._rows[self.n]
         self._sq[self.n] = float(row.sum()) if self.metric == "chi2" else float(row @ row)
         self.location[self.n] = location
+        if self.n == 0 or self.location[self.n - 1] != location:
+            self._run_starts.append(self.n)
+            self._run_arrays = None
         self.n += 1
+
+    def nearest_per_location(self, g: np.ndarray, n: int, locations: int) -> np.ndarray:
+        """Per location (of ``locations``), the distance from ``g`` to its nearest image among the first
+        ``n`` (inf for a location with none of them).
+
+        The minimum is taken over each run of consecutive images first (one vectorised reduction),
+        then over the runs of each location: ``np.minimum.at`` over every image instead cost 2 ms a
+        frame at 21,815 images, five times the distances themselves."""
+        d = np.full(locations, np.inf)
+        if n <= 0:
+            return d
+        if self._run_arrays is None:
+            starts = np.asarray(self._run_starts, dtype=np.int64)
+            self._run_arrays = (starts, self.location[starts])
+        starts, run_location = self._run_arrays
+        runs = int(np.searchsorted(starts, n))  # the runs that begin among the first n images
+        np.minimum.at(d, run_location[:runs], np.minimum.reduceat(self.distances(g, n), starts[:runs]))
+        return d
 
     def distances(self, g: np.ndarray, n: int) -> np.ndarray:
         """Distance from ``g`` to each of the first ``n`` images."""
@@ -120,10 +145,7 @@ class LocationMap:
     def nearest_image_distances(self, g: np.ndarray, eligible: int) -> np.ndarray:
         """Per location, the distance from ``g`` to its nearest image among the first ``eligible``
         images (inf for a location with none of them)."""
-        d = np.full(len(self.locations), np.inf)
-        if eligible > 0:
-            np.minimum.at(d, self.images.location[:eligible], self.images.distances(g, eligible))
-        return d
+        return self.images.nearest_per_location(g, eligible, len(self.locations))
 
     def propose(self, g: np.ndarray, t_llc: float, active: int | None, limit: int | None = None,
                 eligible: int | None = None) -> list[int]:

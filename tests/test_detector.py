@@ -140,6 +140,23 @@ def test_nearest_image_chi_squared_equals_the_exact_distance():
         np.testing.assert_allclose(images.distances(q, 40), chi2(q, rows[:40]), atol=1e-5)
 
 
+def test_nearest_image_per_location_over_runs_equals_the_minimum_over_every_image():
+    from loopclosure.locations import ImageDescriptors
+
+    rng = np.random.default_rng(5)
+    images, locations, location = ImageDescriptors("euclidean"), [], 0
+    for _ in range(3000):  # runs of a few to a few hundred images, locations revisited
+        if rng.random() < 0.03:
+            location = int(rng.integers(0, 40))
+        locations.append(location)
+        images.append(rng.random(8), location)
+    q = rng.random(8)
+    for n in (0, 1, 2, 999, 2999, 3000):
+        expected = np.full(41, np.inf)  # one location more than there are: it has no image
+        np.minimum.at(expected, np.asarray(locations[:n], dtype=np.int64), images.distances(q, n))
+        np.testing.assert_array_equal(images.nearest_per_location(q, n, 41), expected)
+
+
 def test_max_proposals_bounds_the_locations_searched():
     frames, positions = panorama_sequence()
     # without temporal consistency: a tracked revisit's locations are searched on top of the proposals,
