@@ -102,16 +102,21 @@ class Postings:
         """
         words, votes = np.unique(voted_words, return_counts=True)
         weight = votes * np.log((1 + self.images) / np.maximum(self.df.data[words], 1))
-        scores = np.zeros(self.images, dtype=np.float64)
         pair = self.head.data[words]
         nxt = self.pair_next.data
         img = self.pair_image.data
+        hits, weights = [], []
         while pair.size:  # walk all voted words' lists at once; one step per posting depth
-            np.add.at(scores, img[pair], weight)
+            hits.append(img[pair])
+            weights.append(weight)
             pair = nxt[pair]
             keep = pair >= 0
             pair, weight = pair[keep], weight[keep]
-        return scores
+        if not hits:
+            return np.zeros(self.images, dtype=np.float64)
+        # one bincount over every depth: it adds in the order np.add.at did per depth (the same
+        # sums, bit for bit) at a fraction of the cost of one ufunc.at call per depth
+        return np.bincount(np.concatenate(hits), np.concatenate(weights), minlength=self.images).astype(np.float64)
 
     @property
     def nbytes(self) -> int:
