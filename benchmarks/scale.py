@@ -34,6 +34,9 @@ in the cache, timed apart from the frames, and at each size in ``--frames`` a ne
 gives per size the checkpoint's median time and bytes, the folder's size and the load's time and
 memory. RSS is recorded with its anonymous part (what is not file pages). ``--table`` also writes
 the markdown tables of ``docs/scale.md``.
+``--ahead`` describes each frame (global descriptor and local features) on a second thread while
+the one before it is searched and verified, as ``loopclosure run --ahead`` does; a frame's time is
+then what the pipeline costs per frame on two cores.
 The load average before and after is recorded, and per-frame CPU time (``time.process_time``,
 all threads) beside wall time: on a shared machine other work slows the wall clock.
 """
@@ -130,12 +133,19 @@ def make_config(descriptor: str, index: str, flat: bool, overrides: list[str], c
 
 def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descriptor: str, index: str,
              out: Path, overrides: list[str], config_file: str | None = None, checkpoint_every: int = 0,
-             load_at: tuple[int, ...] = ()) -> None:
+             load_at: tuple[int, ...] = (), ahead: bool = False) -> None:
     """(Child process) run the detector over the cached frames; write per-frame records as .npz.
+
+    With ``ahead`` each frame's global descriptor and local features are computed on a second
+    thread while the frame before it is searched and verified (``LoopDetector.describe``, as
+    ``loopclosure run --ahead`` does): a frame's time is then from the end of the one before to its
+    own end, the pipeline's cost per frame on two cores.
 
     With ``checkpoint_every``, the map is checkpointed into a folder beside ``out`` every that many
     frames (and at each size in ``load_at``, where a new process then loads it); checkpoints are
     timed on their own, outside the per-frame times."""
+    from concurrent.futures import ThreadPoolExecutor
+
     from loopclosure.detector import LoopDetector
     from loopclosure.mapstore import MapStore
     from loopclosure.persistence import save_map
@@ -157,13 +167,22 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
         shutil.rmtree(store, ignore_errors=True)
     base_rss = _rss_mb()
     load_start = os.getloadavg()
+    pool = ThreadPoolExecutor(1, thread_name_prefix="describe") if ahead else None
+    upcoming = None  # with ahead: the next frame and its description under way on the second thread
     t_start, c_start = time.perf_counter(), time.process_time()
     with open(path, "rb") as fh:
         for i in range(frames):
-            frame = Frame(index=i, image=read_frame(fh, i), name=f"{i:06d}")
+            if upcoming is None:
+                frame = Frame(index=i, image=read_frame(fh, i), name=f"{i:06d}")
+                upcoming = (frame, None if pool is None else pool.submit(det.describe, frame))
+            frame, describing = upcoming
+            following = Frame(index=i + 1, image=read_frame(fh, i + 1), name=f"{i + 1:06d}") \
+                if pool is not None and i + 1 < frames else None
             sizes = [len(loc.images) for loc in det.map.locations]  # before this frame joins one
             t0, c0 = time.perf_counter(), time.process_time()
-            r = det.process(frame)
+            described = None if describing is None else describing.result()
+            upcoming = None if following is None else (following, pool.submit(det.describe, following))
+            r = det.process(frame, described=described)
             rec["wall_ms"][i] = (time.perf_counter() - t0) * 1000.0
             rec["cpu_ms"][i] = (time.process_time() - c0) * 1000.0
             for k in STAGES:
@@ -200,6 +219,8 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
                 print(f"{'flat' if flat else 'hierarchy'} {i + 1}/{frames} "
                       f"median {np.median(rec['wall_ms'][max(0, i - 999):i + 1]):.1f} ms, "
                       f"{len(det.map)} locations, RSS {_rss_mb():.0f} MB", file=sys.stderr, flush=True)
+    if pool is not None:
+        pool.shutdown()
     np.savez(out, rss_at=np.array(rss_at), rss_mb=np.array(rss_mb), rss_anon_mb=np.array(anon_mb), base_rss_mb=base_rss,
              **{f"checkpoint_{k}": np.array(v) for k, v in ckpt.items()}, loads=json.dumps(loads),
              peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
@@ -373,6 +394,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--render-only", action="store_true")
     ap.add_argument("--plot-only", action="store_true", help="redraw the PNG from --out and the cached records")
     ap.add_argument("--table", type=Path, default=None, help="also write the results as markdown tables here")
+    ap.add_argument("--ahead", action="store_true",
+                    help="describe each frame on a second thread while the one before it is processed")
     ap.add_argument("--checkpoint-every", type=int, default=100,
                     help="the hierarchy's map is checkpointed every N frames (0: never), and loaded at each --frames size")
     ap.add_argument("--worker", nargs=4, metavar=("MODE", "FRAMES", "TOTAL", "OUT"), help=argparse.SUPPRESS)
@@ -391,7 +414,7 @@ def main(argv: list[str] | None = None) -> int:
         mode, n, tot, out = args.worker
         run_mode(cache_path(args.cache, int(tot), args.seed), int(n), int(tot), args.seed, mode == "flat",
                  args.descriptor, index, Path(out), args.overrides, args.config,
-                 0 if mode == "flat" else args.checkpoint_every, tuple(args.load_at))
+                 0 if mode == "flat" else args.checkpoint_every, tuple(args.load_at), args.ahead)
         return 0
 
     load_before = os.getloadavg()
@@ -403,7 +426,8 @@ def main(argv: list[str] | None = None) -> int:
     flat_frames = min(args.flat_frames, total)
     modes = {"hierarchy": min(max(args.frames), total), **({"flat": flat_frames} if flat_frames else {})}
     recs, runs = {}, {}
-    tag = (f"-{Path(args.config).stem}" if args.config else "") + "".join(f"-{o}" for o in args.overrides)
+    tag = (f"-{Path(args.config).stem}" if args.config else "") + "".join(f"-{o}" for o in args.overrides) \
+        + ("-ahead" if args.ahead else "")
     tag = tag.replace("/", "_")
     if args.plot_only:
         recs = {mode: dict(np.load(args.cache / f"{mode}-seed{args.seed}-{args.descriptor}-{index}{tag}-{n}-of-{total}.npz"))
@@ -418,7 +442,8 @@ def main(argv: list[str] | None = None) -> int:
         cmd = [sys.executable, __file__, "--worker", mode, str(n), str(total), str(out), "--seed", str(args.seed),
                "--descriptor", args.descriptor, "--index", index, "--cache", str(args.cache),
                *(f"--set={o}" for o in args.overrides), *(["--config", args.config] if args.config else []),
-               "--checkpoint-every", str(args.checkpoint_every), "--load-at", *map(str, args.frames)]
+               "--checkpoint-every", str(args.checkpoint_every), *(["--ahead"] if args.ahead else []),
+               "--load-at", *map(str, args.frames)]
         reused = args.reuse and out.exists()
         if not reused:
             subprocess.run(cmd, check=True)
@@ -439,8 +464,10 @@ def main(argv: list[str] | None = None) -> int:
                      "ground_truth_queries": int(gt.queries_with_loops()), "margin": MARGIN},
         "descriptor": args.descriptor, "features": "orb (1000 keypoints)", "index": index,
         "config": json.loads(make_config(args.descriptor, index, False, args.overrides, args.config).model_dump_json()),
-        "timing": "LoopDetector.process per frame (reading the cached frame excluded); wall ms, and CPU ms "
-                  "of all threads; 'median_ms_last_1000_frames' is the cost at that map size",
+        "timing": ("each frame described on a second thread while the one before it is processed (--ahead); "
+                   "a frame's wall ms from the end of the one before to its own, CPU ms of both threads"
+                   if args.ahead else "LoopDetector.process per frame (reading the cached frame excluded); wall ms, "
+                   "and CPU ms of all threads") + "; 'median_ms_last_1000_frames' is the cost at that map size",
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.machine(),
                     "python": platform.python_version(), "load_average_before": [round(x, 2) for x in load_before],
                     "load_average_after": [round(x, 2) for x in load_after],
