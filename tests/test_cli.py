@@ -55,10 +55,10 @@ def test_config_file_and_overrides(image_folder, tmp_path):
 
 def test_shipped_preset_by_name_and_a_missing_one_lists_them(image_folder, tmp_path):
     out = tmp_path / "run"
-    proc = cli("run", image_folder, "--out", out, "--config", "large-scale", "--set", "max_proposals=3")
+    proc = cli("run", image_folder, "--out", out, "--config", "large-scale", "--set", "max_proposals=2")
     assert proc.returncode == 0, proc.stderr
     saved = (out / "config.yaml").read_text()
-    assert "follow_belief: 5" in saved and "location_update: members" in saved and "max_proposals: 3" in saved
+    assert "follow_belief: 5" in saved and "location_update: members" in saved and "max_proposals: 2" in saved
     proc = cli("run", image_folder, "--out", tmp_path / "other", "--config", "no-such-preset")
     assert proc.returncode == 1 and "no-such-preset" in proc.stderr and "large-scale" in proc.stderr
 

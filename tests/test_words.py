@@ -60,7 +60,7 @@ def word_config(*extra):
 
 def test_the_ivf_index_shares_its_coarse_centroids_as_words(sequence):
     det = LoopDetector(word_config())
-    assert det.params.word_proposals == 1 and isinstance(det._word_source, WordIndex)
+    assert det.params.word_proposals == 2 and isinstance(det._word_source, WordIndex)
     results = [det.process(img) for img in sequence[:16]]
     first = det.image_features[0]
     words = det.image_features.words(0)

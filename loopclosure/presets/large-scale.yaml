@@ -8,12 +8,13 @@ detector:
   # a location is as near as its nearest image old enough to be a candidate: a 20 s location's
   # mean blurs the stretch it covers, one of its images matches the place
   location_distance: nearest_image
-  # the four locations most similar to the frame are searched, however many pass t_llc,
-  max_proposals: 4
-  # and the one whose bag of the index's shared words is most like the frame's: it finds revisits
-  # the global descriptor ranks fifth or lower (first 5,000 frames of two drives: 21 and 45 % fewer
-  # loops missed, about the same images searched; docs/scale.md)
-  word_proposals: 1
+  # the three locations most similar to the frame are searched, however many pass t_llc,
+  max_proposals: 3
+  # and the two whose bags of the index's shared words are most like the frame's: they find
+  # revisits the global descriptor ranks low (first 10,000 frames of seed 0's drive: 94 loops
+  # missed against 118 with four by nearest image and one by words, fewer images searched;
+  # docs/scale.md)
+  word_proposals: 2
   # and those holding the filter's peak image and the five after it: a revisit being tracked
   # goes on where the global descriptor alone would not propose it
   follow_belief: 5
