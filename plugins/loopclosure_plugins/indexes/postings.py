@@ -116,7 +116,7 @@ class Postings:
             return np.zeros(self.images, dtype=np.float64)
         # one bincount over every depth: it adds in the order np.add.at did per depth (the same
         # sums, bit for bit) at a fraction of the cost of one ufunc.at call per depth
-        return np.bincount(np.concatenate(hits), np.concatenate(weights), minlength=self.images).astype(np.float64)
+        return np.bincount(np.concatenate(hits), np.concatenate(weights), minlength=self.images)
 
     @property
     def nbytes(self) -> int:
