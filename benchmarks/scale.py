@@ -137,9 +137,11 @@ def run_mode(path: Path, frames: int, total: int, seed: int, flat: bool, descrip
     """(Child process) run the detector over the cached frames; write per-frame records as .npz.
 
     With ``ahead`` each frame's global descriptor and local features are computed on a second
-    thread while the frame before it is searched and verified (``LoopDetector.describe``, as
-    ``loopclosure run --ahead`` does): a frame's time is then from the end of the one before to its
-    own end, the pipeline's cost per frame on two cores.
+    thread while the frame before it is searched and verified (``LoopDetector.describe``): a
+    frame's time is then from the end of the one before to its own end, the pipeline's cost per
+    frame on two cores. ``loopclosure run --ahead`` splits the two describe stages between the
+    threads by their measured times (``runner.AheadSplit``); with ORB and DIP-VAE it puts both on
+    the second thread, as here, since searching and verifying take longer than both together.
 
     With ``checkpoint_every``, the map is checkpointed into a folder beside ``out`` every that many
     frames (and at each size in ``load_at``, where a new process then loads it); checkpoints are
