@@ -207,3 +207,80 @@ def test_recipe_regenerates_synthetic_training_images(tmp_path: Path):
     g = d.describe_batch([Frame(i, read_image(p)) for i, p in enumerate(list_images(camera))])
     assert report["config"]["calibration_step"] == 2
     assert d.default_t_nn == report["t_nn"] == pytest.approx(consecutive_t_nn([g], step=2), abs=2e-4)
+
+
+@pytest.mark.parametrize("size", [64, 128, 32])
+def test_numpy_runtime_equals_torch(size: int, tiny_weights: Path):
+    options = {"size": size, "weights": str(tiny_weights) if size == 32 else None}  # 32: the tiny trained weights
+    from loopclosure_plugins.descriptors.learned.dipvae import DipVaeDescriptor
+
+    frames = [Frame(i, colour(i, (120, 160))) for i in range(4)] + [Frame(4, textured_image(7, (90, 70)))]
+    numpy_run = DipVaeDescriptor(runtime="numpy", **options)
+    torch_run = DipVaeDescriptor(runtime="torch", device="cpu", **options)
+    assert DipVaeDescriptor(**options).runtime == "numpy"  # the default, with no device named
+    a, b = numpy_run.describe_batch(frames), torch_run.describe_batch(frames)
+    assert a.dtype == np.float32 and a.shape == b.shape == (5, numpy_run.dim)
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+    # one image alone: another blocking of the same products
+    np.testing.assert_allclose(numpy_run.describe(frames[2]), a[2], rtol=1e-5, atol=1e-5)
+
+
+def test_the_numpy_runtime_never_loads_torch(tmp_path: Path):
+    """A detector with DIP-VAE runs without torch in the process (it would cost about 180 MB)."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, numpy as np\n"
+        "from loopclosure.config import load_config\n"
+        "from loopclosure.detector import LoopDetector\n"
+        "from loopclosure.types import Frame\n"
+        "detector = LoopDetector(load_config('large-scale', overrides=['descriptor.name=dipvae-r64']), fps=10.0)\n"
+        "rng = np.random.default_rng(0)\n"
+        "for i in range(3):\n"
+        "    detector.process(Frame(i, rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)))\n"
+        "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.')))\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True, cwd=tmp_path)
+    assert out.stdout.strip() == "[]"
+
+
+def test_torch_file_reader_equals_torch_load_and_runs_no_code(tiny_weights: Path, tmp_path: Path):
+    import collections
+
+    import torch
+    from loopclosure_plugins.descriptors.learned.torch_file import TorchFileError, read_torch_file
+
+    saved = {"a": torch.arange(12, dtype=torch.float32).reshape(3, 4).t(),  # not contiguous: strides matter
+             "b": [torch.tensor([1, 2], dtype=torch.int64), 3.5, "text"],
+             "c": collections.OrderedDict(x=torch.ones(2, dtype=torch.float64)[1:])}
+    path = tmp_path / "t.pt"
+    torch.save(saved, path)
+    read = read_torch_file(path)
+    np.testing.assert_array_equal(read["a"], saved["a"].numpy())
+    np.testing.assert_array_equal(read["b"][0], [1, 2])
+    assert read["b"][1:] == [3.5, "text"] and read["c"]["x"].dtype == np.float64 and read["c"]["x"].shape == (1,)
+    state = torch.load(tiny_weights, weights_only=True)["encoder"]
+    for key, value in read_torch_file(tiny_weights)["encoder"].items():
+        np.testing.assert_array_equal(value, state[key].numpy(), err_msg=key)
+
+    torch.save({"model": collections.Counter("ab")}, path)  # a class outside what weights may hold
+    with pytest.raises(TorchFileError, match="refuses collections.Counter"):
+        read_torch_file(path)
+
+
+def test_runtime_options_and_weights_that_do_not_fit(tiny_weights: Path, tmp_path: Path):
+    import torch
+    from loopclosure.errors import PluginError
+    from loopclosure_plugins.descriptors.learned.dipvae import DipVaeDescriptor
+
+    with pytest.raises(PluginError, match="unknown runtime 'onnx'"):
+        plugins.create("descriptor", "dipvae-r64", runtime="onnx")
+    with pytest.raises(PluginError, match="needs runtime=torch"):
+        plugins.create("descriptor", "dipvae-r64", runtime="numpy", device="cuda")
+    data = torch.load(tiny_weights, weights_only=True)
+    data["encoder"]["fc.1.weight"] = data["encoder"]["fc.1.weight"][:, :-1]
+    bad = tmp_path / "bad.pt"
+    torch.save(data, bad)
+    for runtime in ("numpy", "torch"):
+        with pytest.raises(InputError, match="bad.pt: do not fit the model"):
+            DipVaeDescriptor(size=32, weights=str(bad), runtime=runtime)

@@ -81,16 +81,21 @@ def equalized(images: np.ndarray) -> np.ndarray:
     return np.dstack([cv2.equalizeHist(np.ascontiguousarray(images[:, :, c])) for c in range(images.shape[2])])
 
 
+def batch_array(frames: Sequence[Frame], width: int, height: int, equalize: bool = False) -> np.ndarray:
+    """An N x H x W x 3 float32 RGB array in [0, 1] (each channel's histogram equalised first when asked)."""
+    array = np.stack([rgb_resized(f, width, height) for f in frames])
+    if equalize:
+        array = equalized(array)
+    return array.astype(np.float32) * np.float32(1.0 / 255.0)
+
+
 def batch_tensor(frames: Sequence[Frame], width: int, height: int, mean: np.ndarray | None = None,
                  std: np.ndarray | None = None, equalize: bool = False):
     """An N x 3 x H x W float tensor in [0, 1] (luminance equalised first when asked), or standardised
     by ``mean``/``std`` when given."""
     import torch
 
-    array = np.stack([rgb_resized(f, width, height) for f in frames])
-    if equalize:
-        array = equalized(array)
-    array = array.astype(np.float32) * (1.0 / 255.0)
+    array = batch_array(frames, width, height, equalize)
     if mean is not None:
         array = (array - mean) / std
     return torch.from_numpy(np.ascontiguousarray(array.transpose(0, 3, 1, 2)))

@@ -6,9 +6,8 @@ import numpy as np
 
 from loopclosure.types import Features
 
+from ..blas_threads import blas_threads
 from ..indexes.float import unit_distance
-
-_BLAS = None  # threadpoolctl's controller, found once: looking up the BLAS libraries costs a millisecond
 
 
 class MutualNearestNeighbours:
@@ -49,12 +48,5 @@ class MutualNearestNeighbours:
         return np.stack([keep, nearest[keep]], axis=1).astype(np.int64)
 
     def _similarities(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
-        global _BLAS
-        if self.threads is None:
-            return q @ t.T
-        if _BLAS is None:
-            import threadpoolctl
-
-            _BLAS = threadpoolctl.ThreadpoolController()
-        with _BLAS.limit(limits=self.threads, user_api="blas"):
+        with blas_threads(self.threads):
             return q @ t.T
