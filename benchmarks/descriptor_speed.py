@@ -77,7 +77,8 @@ def time_plugin(descriptor, frames, batch: int, singles: int, repeats: int) -> d
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, help="also write the JSON here")
-    parser.add_argument("--only", nargs="*", help="descriptor names to time [default: all installed]")
+    parser.add_argument("--only", nargs="*", help="descriptors to time, as names or NAME?key=value specs "
+                        "(e.g. 'dipvae-r64?runtime=torch') [default: all installed]")
     parser.add_argument("--frames", type=int, default=256, help="frames per batch for the fast descriptors")
     parser.add_argument("--cnn-frames", type=int, default=32, help="frames per batch for backbone descriptors")
     parser.add_argument("--singles", type=int, default=30, help="single-image calls per descriptor")
@@ -86,22 +87,24 @@ def main() -> None:
     args = parser.parse_args()
 
     from loopclosure import plugins
+    from loopclosure.datasets.options import parse_spec
 
     load_before = round(os.getloadavg()[0], 2)
     frames, source = load_frames(max(args.frames, args.cnn_frames, args.singles))
     results = {}
-    for name in args.only or sorted(plugins.registry()["descriptor"]):
+    for spec in args.only or sorted(plugins.registry()["descriptor"]):
+        name, given = parse_spec(spec)
         if name in SKIP:
-            results[name] = {"skipped": SKIP[name]}
+            results[spec] = {"skipped": SKIP[name]}
             continue
-        options = dict(OPTIONS.get(name, {}))
+        options = {**OPTIONS.get(name, {}), **given}
         if args.device and name not in ("phog",):
             options["device"] = args.device
         descriptor = plugins.create("descriptor", name, **options)
         backbone = name in ("netvlad", "netvlad-128", "gem", "lost")
-        results[name] = time_plugin(descriptor, frames, args.cnn_frames if backbone or name == "phog" else args.frames,
+        results[spec] = time_plugin(descriptor, frames, args.cnn_frames if backbone or name == "phog" else args.frames,
                                     args.singles, args.repeats)
-        print(f"{name}: {results[name]}", file=sys.stderr)
+        print(f"{spec}: {results[spec]}", file=sys.stderr)
     try:
         import torch
 
