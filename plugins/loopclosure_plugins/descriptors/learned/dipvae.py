@@ -59,7 +59,8 @@ class DipVaeDescriptor:
     """Posterior mean of the DIP-VAE encoder for a size x size RGB image (any input is resized).
 
     ``runtime``: ``numpy`` runs the encoder with numpy on the CPU, without loading torch (about
-    180 MB less memory, and faster on one image); ``torch`` runs it with torch on ``device``
+    180 MB less memory; about as fast one image at a time, slower in large batches, as measured in
+    docs/descriptors.md); ``torch`` runs it with torch on ``device``
     (CUDA when present if no device is given). ``auto``, the default, is torch when a ``device``
     is named and numpy otherwise. Both give the same descriptors to float32 rounding.
     """

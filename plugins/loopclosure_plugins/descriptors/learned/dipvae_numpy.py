@@ -3,8 +3,8 @@ run on a CPU without torch.
 
 The encoder is four or five 4x4 stride-2 convolutions and two small fully connected layers, about
 10 M multiply-adds per 64 px image: each convolution is one matrix product over the image's 4x4
-patches, which numpy's BLAS does as fast as torch does on one thread, without torch's memory
-(about 180 MB) or its per-call overhead. Results equal torch's to float32 rounding.
+patches. On one thread and one image at a time that is about as fast as torch (which wins in
+large batches), without torch's memory (about 180 MB). Results equal torch's to float32 rounding.
 """
 
 from __future__ import annotations
