@@ -21,6 +21,7 @@ import sys
 import time
 from pathlib import Path
 
+import machine  # benchmarks/machine.py, beside this script
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -112,7 +113,8 @@ def main() -> None:
                       "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
     except ImportError:
         torch_info = None
-    report = {"source": source, "cpu_count": os.cpu_count(), "processor": platform.processor() or platform.machine(),
+    report = {"source": source, "cpu_count": os.cpu_count(), "cpu": machine.cpu(),
+              "processor": platform.processor() or platform.machine(),
               "load_average_1min": {"before": load_before, "after": round(os.getloadavg()[0], 2)},
               "torch": torch_info, "device": args.device, "results": results}
     text = json.dumps(report, indent=2)

@@ -29,6 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import machine  # benchmarks/machine.py, beside this script
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -138,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{features:6s} ahead {ahead!s:5s} torch threads {threads}: "
                       f"{row['wall_ms_per_frame']['median']:.1f} ms/frame (wall, median)", file=sys.stderr, flush=True)
     result = {"benchmark": "local_features", "frames": args.frames, "seed": args.seed, "margin": MARGIN,
-              "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+              "machine": platform.processor() or platform.machine(), "cpu": machine.cpu(), "cpus": os.cpu_count(),
               "load_average": [round(x, 2) for x in os.getloadavg()],
               "runtime_s": round(time.perf_counter() - t0, 1), "rows": rows, "wall_time": timing}
     atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")

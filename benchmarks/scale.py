@@ -55,6 +55,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import machine  # benchmarks/machine.py, beside this script
 import numpy as np
 
 from loopclosure.detector import STAGES
@@ -470,7 +471,8 @@ def main(argv: list[str] | None = None) -> int:
                    "a frame's wall ms from the end of the one before to its own, CPU ms of both threads"
                    if args.ahead else "LoopDetector.process per frame (reading the cached frame excluded); wall ms, "
                    "and CPU ms of all threads") + "; 'median_ms_last_1000_frames' is the cost at that map size",
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.machine(),
+        "machine": {"cpus": os.cpu_count(), "cpu": machine.cpu(), "platform": platform.platform(),
+                    "processor": platform.machine(),
                     "python": platform.python_version(), "load_average_before": [round(x, 2) for x in load_before],
                     "load_average_after": [round(x, 2) for x in load_after],
                     "load_average_note": "of this invocation; each mode's own measurement is runs.MODE.load_average_start_end"},
