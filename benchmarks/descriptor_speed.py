@@ -21,8 +21,9 @@ import sys
 import time
 from pathlib import Path
 
-import machine  # benchmarks/machine.py, beside this script
 import numpy as np
+
+import machine  # benchmarks/machine.py, beside this script
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT.parent / "shared" / "data" / "rtabmap_samples" / "samples"

@@ -29,8 +29,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import machine  # benchmarks/machine.py, beside this script
 import numpy as np
+
+import machine  # benchmarks/machine.py, beside this script
 
 ROOT = Path(__file__).resolve().parents[1]
 MARGIN = 2

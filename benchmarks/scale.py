@@ -55,11 +55,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import machine  # benchmarks/machine.py, beside this script
 import numpy as np
 
 from loopclosure.detector import STAGES
 from loopclosure.runner import summary_stats
+
+import machine  # benchmarks/machine.py, beside this script
 
 ROOT = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 640, 480
