@@ -8,13 +8,17 @@ KISS-ICP as ``loopclosure slam`` runs it (deskewed with each point's azimuth tim
 and scored against the ground-truth LiDAR poses: the mean translation error over every segment
 of 100 to 800 m that fits, in percent of its length, and the rotation error in degrees per 100 m
 (KITTI's t_rel and r_rel). ``--traffic`` sets the moving cars per km of street and direction
-(the world's default when not given; several values give one row each). Beside them: KISS-ICP's
-published error on real data for that class of sensor, where one is published in this metric.
+(the world's default when not given; several values give one row each). ``--world demo`` scores
+the drive of ``loopclosure demo`` instead: its compact town, 5 Hz and the HDL-64 pattern at half
+the columns (``loopclosure/sim/demo_world.py``; ``--frames`` and ``--seeds`` then default to the
+demo's). Beside them: KISS-ICP's published error on real data for that class of sensor, where one
+is published in this metric.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -22,8 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from loopclosure.sim.demo_world import DEMO_DRIVE, DEMO_FRAMES, DEMO_LIDAR, DEMO_SEED, DEMO_WORLD
 from loopclosure.sim.lidar import Lidar
 from loopclosure.sim.sequence import SimConfig, SimSequence
+from loopclosure.sim.trajectory import DriveParams
 from loopclosure.sim.world import WorldParams
 from loopclosure_slam.geometry import relative_drift
 from loopclosure_slam.odometry import LidarOdometry, kiss_config
@@ -35,9 +41,17 @@ PUBLISHED = {"hdl64": {"translation_pct": 0.50, "source": "KISS-ICP, RA-L 2023, 
 SEGMENTS_M = (100, 200, 300, 400, 500, 600, 700, 800)
 
 
-def drift(model: str, seed: int, frames: int, traffic_per_km: float) -> dict:
-    world = WorldParams(traffic_per_km=traffic_per_km)
-    seq = SimSequence(SimConfig(frames=frames, seed=seed, lidar=Lidar(model=model), world=world))
+def sim_config(world_name: str, model: str, seed: int, frames: int, traffic_per_km: float) -> SimConfig:
+    """The drive to score: the default world's, or the demo's (its town, frame rate and sensor)."""
+    if world_name == "demo":
+        return SimConfig(frames=frames, seed=seed, world=dataclasses.replace(DEMO_WORLD, traffic_per_km=traffic_per_km),
+                         drive=DEMO_DRIVE, lidar=dataclasses.replace(DEMO_LIDAR, model=model))
+    return SimConfig(frames=frames, seed=seed, lidar=Lidar(model=model), world=WorldParams(traffic_per_km=traffic_per_km),
+                     drive=DriveParams())
+
+
+def drift(model: str, seed: int, frames: int, traffic_per_km: float, world_name: str = "default") -> dict:
+    seq = SimSequence(sim_config(world_name, model, seed, frames, traffic_per_km))
     odometry = LidarOdometry(kiss_config(deskew=True))
     estimate, truth = [], []
     t0 = time.perf_counter()
@@ -48,7 +62,8 @@ def drift(model: str, seed: int, frames: int, traffic_per_km: float) -> dict:
     seconds = time.perf_counter() - t0
     score = relative_drift(np.array(estimate), np.array(truth), SEGMENTS_M)
     scores = {k: round(v, 4) if isinstance(v, float) else v for k, v in score.items()}
-    return {"lidar": model, "seed": seed, "frames": frames, "traffic_per_km": traffic_per_km, **scores,
+    return {"world": world_name, "lidar": model, "seed": seed, "frames": frames, "fps": seq.fps,
+            "traffic_per_km": traffic_per_km, **scores,
             "seconds": round(seconds, 1)}
 
 
@@ -56,15 +71,24 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "sim_odometry.json")
     ap.add_argument("--lidars", nargs="*", default=["hdl64", "vlp16"])
-    ap.add_argument("--seeds", nargs="*", type=int, default=[0, 11])
-    ap.add_argument("--frames", type=int, default=1500)
-    ap.add_argument("--traffic", nargs="*", type=float, default=[WorldParams().traffic_per_km])
+    ap.add_argument("--world", choices=("default", "demo"), default="default")
+    ap.add_argument("--seeds", nargs="*", type=int, default=None, help="default: 0 11 (demo: its seed)")
+    ap.add_argument("--frames", type=int, default=None, help="default: 1500 (demo: its frames)")
+    ap.add_argument("--traffic", nargs="*", type=float, default=None, help="cars per km and direction "
+                    "(default: the world's own)")
     args = ap.parse_args()
+    demo = args.world == "demo"
+    if args.seeds is None:
+        args.seeds = [DEMO_SEED] if demo else [0, 11]
+    if args.frames is None:
+        args.frames = DEMO_FRAMES if demo else 1500
+    if args.traffic is None:
+        args.traffic = [(DEMO_WORLD if demo else WorldParams()).traffic_per_km]
     rows = []
     for model in args.lidars:
         for seed in args.seeds:
             for traffic in args.traffic:
-                rows.append(drift(model, seed, args.frames, traffic))
+                rows.append(drift(model, seed, args.frames, traffic, args.world))
                 print(json.dumps(rows[-1]), flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     result = {"command": "python benchmarks/sim_odometry.py " + " ".join(

@@ -72,6 +72,11 @@ class DetectorConfig(_Section):
     location_distance: Literal["descriptor", "nearest_image"] = Field(
         "nearest_image", description="what a frame is compared with to propose locations: descriptor: each "
         "location's descriptor (HTMap); nearest_image: each location's nearest image old enough to be a candidate")
+    nearest_image_search: Literal["exact", "hnsw", "auto"] = Field(
+        "exact", description="how nearest_image finds the nearest images: exact: the distance to every image "
+        "(linear in the map); hnsw: an HNSW graph (faiss), sub-linear, approximate, proposing the max_proposals "
+        "locations whose nearest images it finds nearest (t_llc then does not apply); euclidean and cosine "
+        "descriptors only; auto: hnsw where the descriptor and settings allow it, else exact")
     filter_sigma: float = Field(1.0, gt=0, description="std of the Bayes filter's Gaussian diffusion, in images")
     verify_candidates: int = Field(1, ge=1, description="most probable images verified, best first, until one "
                                    "passes (HTMap verifies 1)")

@@ -18,6 +18,7 @@ from .continuity import ThresholdCalibration, location_images
 from .errors import ConfigError, PluginError
 from .feature_store import FeatureStore
 from .io import to_gray, to_uint8
+from .image_graph import GRAPH_METRICS
 from .locations import LocationMap
 from .recent import RECENT_SECONDS, RecentWindow
 from .types import (Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LocalIndex, LoopClosure, Matcher,
@@ -100,6 +101,26 @@ def _word_proposals(configured: int | None, index, name: str, flat: bool) -> int
     return configured
 
 
+def _nearest_image_search(p, descriptor: GlobalDescriptor) -> str:
+    """``detector.nearest_image_search``, checked against the settings and descriptor it needs
+    (``auto``: hnsw where they allow it)."""
+    if p.nearest_image_search == "auto":
+        fits = (p.location_distance == "nearest_image" and p.max_proposals is not None
+                and descriptor.metric in GRAPH_METRICS)
+        return "hnsw" if fits else "exact"
+    if p.nearest_image_search != "hnsw":
+        return p.nearest_image_search
+    if p.location_distance != "nearest_image":
+        raise ConfigError("detector.nearest_image_search=hnsw needs detector.location_distance=nearest_image")
+    if p.max_proposals is None:
+        raise ConfigError("detector.nearest_image_search=hnsw needs detector.max_proposals: it proposes a fixed "
+                          "number of locations")
+    if descriptor.metric not in GRAPH_METRICS:
+        raise ConfigError(f"detector.nearest_image_search=hnsw needs a euclidean or cosine descriptor; "
+                          f"{descriptor.name!r} compares by {descriptor.metric}")
+    return "hnsw"
+
+
 DESCRIBE_STAGES = STAGES[:2]  # what describing a frame computes, each a plugin call
 
 
@@ -153,7 +174,7 @@ class LoopDetector:
         # in seconds where the frames have timestamps (recent.py)
         self.recent = RecentWindow(self.recent_window, self.params.recent_window is not None, fps, sequence_length)
         self.map = LocationMap(self.descriptor.metric, self._new_index, self.params.location_update,
-                               self.params.location_distance)
+                               self.params.location_distance, _nearest_image_search(self.params, self.descriptor))
         self.filter = BayesFilter(sigma=self.params.filter_sigma)
         p = self.params
         self.t_inliers = p.t_inliers if p.t_inliers is not None else int(self.features.default_t_inliers)

@@ -8,7 +8,13 @@ from typing import Callable, Literal
 import numpy as np
 
 from .distances import distance, minmax
+from .image_graph import ImageGraph
 from .types import LocalIndex, Metric
+
+NearestImageSearch = Literal["exact", "hnsw"]
+# the nearest images a graph search asks for first: enough to hold several distinct locations
+# (a location's images lie along one stretch of street, so its nearest few are often its own)
+GRAPH_NEIGHBOURS = 64
 
 
 class ImageDescriptors:
@@ -21,8 +27,10 @@ class ImageDescriptors:
     (ten times slower on a busy 2-core machine).
     """
 
-    def __init__(self, metric: Metric) -> None:
+    def __init__(self, metric: Metric, search: NearestImageSearch = "exact") -> None:
         self.metric = metric
+        self.search = search
+        self._graph: ImageGraph | None = None  # with search="hnsw": built with the first image
         self.n = 0
         self._rows = np.zeros((0, 0), dtype=np.float32)
         self._sq = np.zeros(0, dtype=np.float32)
@@ -42,6 +50,10 @@ class ImageDescriptors:
             self._sq = np.resize(self._sq, capacity)
             self.location = np.resize(self.location, capacity)
         self._rows[self.n] = g
+        if self.search == "hnsw":
+            if self._graph is None:
+                self._graph = ImageGraph(g.size, self.metric)
+            self._graph.add(g)
         # Euclidean and cosine keep each row's squared norm, chi-squared its sum (see _chi2)
         row = self._rows[self.n]
         self._sq[self.n] = float(row.sum()) if self.metric == "chi2" else float(row @ row)
@@ -68,6 +80,22 @@ class ImageDescriptors:
         runs = int(np.searchsorted(starts, n))  # the runs that begin among the first n images
         np.minimum.at(d, run_location[:runs], np.minimum.reduceat(self.distances(g, n), starts[:runs]))
         return d
+
+    def nearest_locations(self, g: np.ndarray, n: int, locations: int, limit: int) -> list[int]:
+        """The ``limit`` locations whose nearest image among the first ``n`` is nearest to ``g``,
+        nearest first (ties: the older location): exactly, or through the HNSW graph."""
+        if self._graph is None:
+            d = self.nearest_per_location(g, n, locations)
+            order = np.argsort(d, kind="stable")
+            return order[np.isfinite(d[order])][:limit].tolist()
+        n = min(n, self.n)
+        k = GRAPH_NEIGHBOURS
+        while True:
+            ids, _ = self._graph.search(g, n, k)
+            found = list(dict.fromkeys(self.location[ids].tolist()))  # distinct, nearest first
+            if len(found) >= limit or k >= n:
+                return found[:limit]
+            k *= 4  # the nearest images all lie in fewer locations: look further
 
     def distances(self, g: np.ndarray, n: int) -> np.ndarray:
         """Distance from ``g`` to each of the first ``n`` images."""
@@ -115,13 +143,15 @@ class LocationMap:
 
     def __init__(self, metric: Metric, new_index: Callable[[], LocalIndex],
                  update: Literal["pairwise", "members"] = "pairwise",
-                 compare: Literal["descriptor", "nearest_image"] = "descriptor") -> None:
+                 compare: Literal["descriptor", "nearest_image"] = "descriptor",
+                 search: NearestImageSearch = "exact") -> None:
         self.metric = metric
         self.new_index = new_index
         self.update_rule = update
         self.compare = compare
+        self.search = search
         # every image's descriptor, kept only where proposals compare with images
-        self.images = ImageDescriptors(metric) if compare == "nearest_image" else None
+        self.images = ImageDescriptors(metric, search) if compare == "nearest_image" else None
         self.locations: list[Location] = []
         self.image_location: list[int] = []
         self.links: dict[int, set[int]] = {}
@@ -155,12 +185,23 @@ class LocationMap:
         "nearest_image"`` to its nearest image among the first ``eligible`` (the images old enough
         to be candidates; locations with none are not proposed). ``limit`` keeps only that many
         of the most similar ones (ties: the older location), so the number of locations searched
-        per frame stops growing with the map.
+        per frame stops growing with the map. With ``search="hnsw"`` they are the ``limit``
+        locations whose nearest images the HNSW graph finds nearest, without ``t_llc``: its
+        normalisation needs the distance to every location (with three proposals it held one
+        back in 1 of 400 frames at 21,815 images and in none at 50,000, docs/scale.md).
         """
         if not self.locations:
             return []
+        n = len(self.image_location) if eligible is None else eligible
+        if self.compare == "nearest_image" and self.search == "hnsw":
+            if limit is None:
+                raise ValueError("an HNSW search proposes a fixed number of locations: give limit")
+            proposed = set(self.images.nearest_locations(g, n, len(self.locations), limit))
+            if active is not None:
+                proposed.add(active)
+            return sorted(proposed)
         if self.compare == "nearest_image":
-            d = self.nearest_image_distances(g, len(self.image_location) if eligible is None else eligible)
+            d = self.nearest_image_distances(g, n)
             finite = np.isfinite(d)
             similar = np.full(d.size, -1.0)
             similar[finite] = 1.0 - minmax(d[finite])

@@ -185,6 +185,22 @@ def test_loop_errors_compare_lidar_constraints_with_camera_ground_truth():
     assert loop_errors([camera_only], cam, T_cam_velo) == []
 
 
+def test_pair_errors_see_what_differs_between_two_visits_not_what_they_share():
+    """summary.json's loop_pairs_*_error: the trajectory's own relative pose between a loop's two keyframes."""
+    from loopclosure_slam.pipeline import pair_errors
+
+    rng = np.random.default_rng(8)
+    truth = np.stack([random_pose(rng) for _ in range(6)])
+    motion = random_pose(rng, 1.0)
+    moved = np.stack([motion @ T for T in truth])  # one rigid motion of the whole trajectory
+    assert np.allclose(pair_errors([(0, 5), (1, 3)], moved, truth), 0, atol=1e-6)
+    off = truth.copy()
+    off[5] = off[5] @ make_pose(t=[0.0, 0.25, 0.0])  # the second visit alone is off
+    errors = pair_errors([(0, 5), (1, 3)], off, truth)
+    assert np.allclose(errors[0], (0.25, 0.0), atol=1e-6)
+    assert np.allclose(errors[1], 0, atol=1e-6)
+
+
 def test_scale_corrected_ate_removes_only_a_uniform_scale():
     rng = np.random.default_rng(7)
     traj = np.cumsum(rng.normal(0, 1, (200, 3)), axis=0)

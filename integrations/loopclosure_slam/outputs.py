@@ -142,6 +142,10 @@ def write_slam_page(out: Path, name: str, summary: dict) -> Path:
                   ("ATE optimised (m, after rigid alignment)", f"{summary['ate_optimized_m']:.3f}"),
                   ("ATE odometry / optimised with a uniform scale removed (m)",
                    f"{summary['ate_odometry_scale_corrected_m']:.3f} / {summary['ate_optimized_scale_corrected_m']:.3f}")]
+    if "loop_pairs_odometry_error" in summary:
+        facts += [("between the two keyframes of each accepted loop, odometry / optimised (m, median)",
+                   f"{summary['loop_pairs_odometry_error']['median_m']:.3f} / "
+                   f"{summary['loop_pairs_optimized_error']['median_m']:.3f}")]
     intro = ["LiDAR odometry (KISS-ICP) between keyframes, visual loop closures verified by ICP, both in a "
              "GTSAM pose graph. The plot shows the trajectories from above"
              + (", aligned to the ground truth as the ATE is, with the error along each one." if "ate_odometry_m" in summary

@@ -180,6 +180,13 @@ def loop_errors(constraints: list[LoopConstraint], gt_camera: np.ndarray, T_cam_
     return out
 
 
+def pair_errors(pairs: list[tuple[int, int]], estimate: np.ndarray, truth: np.ndarray) -> list[tuple[float, float]]:
+    """(translation m, rotation deg) error of the trajectory's own relative pose between each pair
+    of keyframes (i, j) against the ground truth's: what a loop between them can correct, unlike
+    the ATE, which also holds errors both visits of a place share."""
+    return [pose_error(relative(estimate[i], estimate[j]), relative(truth[i], truth[j])) for i, j in pairs]
+
+
 def _error_summary(errors: list[tuple[float, float]]) -> dict:
     e = np.array(errors, dtype=np.float64).reshape(-1, 2)
     return {f"{stat}_{unit}": round(float(fn(e[:, col])), 4)
@@ -231,6 +238,10 @@ def _write(out: Path, seq: SensorSequence, state: SlamState, values, params: Sla
         errors = loop_errors(state.closer.constraints, gt, seq.T_cam_velo)
         if errors:  # accepted constraints against the ground-truth relative poses
             summary["loop_error"] = _error_summary(errors)
+            # the two trajectories between the keyframes of each accepted loop
+            pairs = [(c.i, c.j) for c in state.closer.constraints]
+            summary["loop_pairs_odometry_error"] = _error_summary(pair_errors(pairs, odometry, gt))
+            summary["loop_pairs_optimized_error"] = _error_summary(pair_errors(pairs, optimized, gt))
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     atomic_write_text(out / "slam_config.json", json.dumps(asdict(params), indent=2) + "\n")
     write_config(config, out / "config.yaml")

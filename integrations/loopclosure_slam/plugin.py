@@ -25,5 +25,6 @@ def run_demo_extras(out, sequence, progress) -> dict:
 
     result = run_sequence(SimSource(sequence), Path(out) / "slam", on_frame=on_frame)
     keys = ("keyframes", "loops_accepted", "loops_rejected", "ate_odometry_m", "ate_optimized_m",
-            "ate_odometry_scale_corrected_m", "ate_optimized_scale_corrected_m", "loop_error")
+            "ate_odometry_scale_corrected_m", "ate_optimized_scale_corrected_m", "loop_error",
+            "loop_pairs_odometry_error", "loop_pairs_optimized_error")
     return {"slam": {k: result.summary[k] for k in keys if k in result.summary} | {"folder": "slam"}}
