@@ -8,7 +8,10 @@ KISS-ICP as ``loopclosure slam`` runs it (deskewed with each point's azimuth tim
 and scored against the ground-truth LiDAR poses: the mean translation error over every segment
 of 100 to 800 m that fits, in percent of its length, and the rotation error in degrees per 100 m
 (KITTI's t_rel and r_rel). ``--traffic`` sets the moving cars per km of street and direction
-(the world's default when not given; several values give one row each). ``--world demo`` scores
+(the world's default when not given; several values give one row each). Each row also splits
+the position error after rigid alignment into what a 21-frame moving mean keeps (drift) and the
+rest (single frames off their neighbours); ``--instant`` takes each scan at one instant and
+registers it without deskewing, to show what the skew adds. ``--world demo`` scores
 the drive of ``loopclosure demo`` instead: its compact town, 5 Hz and the HDL-64 pattern at half
 the columns (``loopclosure/sim/demo_world.py``; ``--frames`` and ``--seeds`` then default to the
 demo's). Beside them: KISS-ICP's published error on real data for that class of sensor, where one
@@ -31,7 +34,7 @@ from loopclosure.sim.lidar import Lidar
 from loopclosure.sim.sequence import SimConfig, SimSequence
 from loopclosure.sim.trajectory import DriveParams
 from loopclosure.sim.world import WorldParams
-from loopclosure_slam.geometry import relative_drift
+from loopclosure_slam.geometry import align_rigid, relative_drift
 from loopclosure_slam.odometry import LidarOdometry, kiss_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,20 +42,41 @@ ROOT = Path(__file__).resolve().parents[1]
 # translational error. No figure in this metric is published for a 16-beam sensor.
 PUBLISHED = {"hdl64": {"translation_pct": 0.50, "source": "KISS-ICP, RA-L 2023, KITTI 00-10 (HDL-64E)"}}
 SEGMENTS_M = (100, 200, 300, 400, 500, 600, 700, 800)
+SMOOTH_FRAMES = 21  # the moving mean that splits the aligned error into drift and single frames' error
 
 
-def sim_config(world_name: str, model: str, seed: int, frames: int, traffic_per_km: float) -> SimConfig:
-    """The drive to score: the default world's, or the demo's (its town, frame rate and sensor)."""
+def error_split(estimate: np.ndarray, truth: np.ndarray, frames: int = SMOOTH_FRAMES) -> dict:
+    """The position error after rigid alignment (RMS, m): all of it, what a moving mean of
+    ``frames`` frames keeps (drift, which loops can correct) and the rest (single frames off their
+    neighbours), both away from the ends, where the mean is cut short."""
+    A = align_rigid(estimate[:, :3, 3], truth[:, :3, 3])
+    error = estimate[:, :3, 3] @ A[:3, :3].T + A[:3, 3] - truth[:, :3, 3]
+    kernel = np.ones(frames) / frames
+    slow = np.stack([np.convolve(error[:, c], kernel, mode="same") for c in range(3)], axis=1)
+    inner = slice(frames, len(error) - frames)
+
+    def rms(e):
+        return round(float(np.sqrt((e[inner] ** 2).sum(axis=1).mean())), 4)
+
+    return {"ate_m": round(float(np.sqrt((error ** 2).sum(axis=1).mean())), 4), "ate_moving_mean_m": rms(slow),
+            "ate_frame_m": rms(error - slow)}
+
+
+def sim_config(world_name: str, model: str, seed: int, frames: int, traffic_per_km: float,
+               instant: bool = False) -> SimConfig:
+    """The drive to score: the default world's, or the demo's (its town, frame rate and sensor);
+    ``instant``: each scan taken at one instant instead of over a revolution."""
     if world_name == "demo":
         return SimConfig(frames=frames, seed=seed, world=dataclasses.replace(DEMO_WORLD, traffic_per_km=traffic_per_km),
-                         drive=DEMO_DRIVE, lidar=dataclasses.replace(DEMO_LIDAR, model=model))
-    return SimConfig(frames=frames, seed=seed, lidar=Lidar(model=model), world=WorldParams(traffic_per_km=traffic_per_km),
-                     drive=DriveParams())
+                         drive=DEMO_DRIVE, lidar=dataclasses.replace(DEMO_LIDAR, model=model, rolling=not instant))
+    return SimConfig(frames=frames, seed=seed, lidar=Lidar(model=model, rolling=not instant),
+                     world=WorldParams(traffic_per_km=traffic_per_km), drive=DriveParams())
 
 
-def drift(model: str, seed: int, frames: int, traffic_per_km: float, world_name: str = "default") -> dict:
-    seq = SimSequence(sim_config(world_name, model, seed, frames, traffic_per_km))
-    odometry = LidarOdometry(kiss_config(deskew=True))
+def drift(model: str, seed: int, frames: int, traffic_per_km: float, world_name: str = "default",
+          instant: bool = False) -> dict:
+    seq = SimSequence(sim_config(world_name, model, seed, frames, traffic_per_km, instant))
+    odometry = LidarOdometry(kiss_config(deskew=not instant))  # an unskewed scan is registered as it is
     estimate, truth = [], []
     t0 = time.perf_counter()
     for i in range(frames):
@@ -62,8 +86,8 @@ def drift(model: str, seed: int, frames: int, traffic_per_km: float, world_name:
     seconds = time.perf_counter() - t0
     score = relative_drift(np.array(estimate), np.array(truth), SEGMENTS_M)
     scores = {k: round(v, 4) if isinstance(v, float) else v for k, v in score.items()}
-    return {"world": world_name, "lidar": model, "seed": seed, "frames": frames, "fps": seq.fps,
-            "traffic_per_km": traffic_per_km, **scores,
+    return {"world": world_name, "lidar": model, "instant": instant, "seed": seed, "frames": frames, "fps": seq.fps,
+            "traffic_per_km": traffic_per_km, **scores, **error_split(np.array(estimate), np.array(truth)),
             "seconds": round(seconds, 1)}
 
 
@@ -72,6 +96,8 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "sim_odometry.json")
     ap.add_argument("--lidars", nargs="*", default=["hdl64", "vlp16"])
     ap.add_argument("--world", choices=("default", "demo"), default="default")
+    ap.add_argument("--instant", action="store_true", help="scans taken at one instant, registered without "
+                    "deskewing: what the skew of a revolution adds")
     ap.add_argument("--seeds", nargs="*", type=int, default=None, help="default: 0 11 (demo: its seed)")
     ap.add_argument("--frames", type=int, default=None, help="default: 1500 (demo: its frames)")
     ap.add_argument("--traffic", nargs="*", type=float, default=None, help="cars per km and direction "
@@ -88,12 +114,13 @@ def main() -> None:
     for model in args.lidars:
         for seed in args.seeds:
             for traffic in args.traffic:
-                rows.append(drift(model, seed, args.frames, traffic, args.world))
+                rows.append(drift(model, seed, args.frames, traffic, args.world, args.instant))
                 print(json.dumps(rows[-1]), flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    result = {"command": "python benchmarks/sim_odometry.py " + " ".join(
-        f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
-        for k, v in vars(args).items() if k != "out"), "load_average": os.getloadavg(),
+    given = " ".join(f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
+                     for k, v in vars(args).items() if k not in ("out", "instant"))
+    result = {"command": f"python benchmarks/sim_odometry.py {given}" + (" --instant" if args.instant else ""),
+              "load_average": os.getloadavg(),
         "published": PUBLISHED, "rows": rows}
     args.out.write_text(json.dumps(result, indent=2) + "\n")
 
