@@ -103,7 +103,9 @@ def _word_proposals(configured: int | None, index, name: str, flat: bool) -> int
 
 def _nearest_image_search(p, descriptor: GlobalDescriptor) -> str:
     """``detector.nearest_image_search``, checked against the settings and descriptor it needs
-    (``auto``: hnsw where they allow it)."""
+    (``auto``: hnsw where they allow it; a flat search proposes nothing, so it needs no graph)."""
+    if p.flat:
+        return "exact"
     if p.nearest_image_search == "auto":
         fits = (p.location_distance == "nearest_image" and p.max_proposals is not None
                 and descriptor.metric in GRAPH_METRICS)

@@ -116,3 +116,5 @@ def test_the_graph_s_settings_are_checked_and_auto_takes_it_where_it_fits():
     auto = ["nearest_image_search=auto"]
     assert LoopDetector(graph_config(auto), descriptor=Thumbnail()).map.search == "hnsw"
     assert LoopDetector(graph_config(auto)).map.search == "exact"  # PHOG's chi2
+    # a flat search searches its one location whatever is near: no graph to keep up
+    assert LoopDetector(graph_config(["flat=true"]), descriptor=Thumbnail()).map.search == "exact"
