@@ -76,6 +76,8 @@ def run(frames: int, sequence: int, seed: int, cache: Path, config: str | None, 
                     words = det._word_source.shared_words(described.features.descriptors)
                     word_rank = best_rank(det.words.most_similar(words, len(det.map)), places)
             r = det.process(frame, described=described)
+            if (i + 1) % 1000 == 0:
+                print(f"{i + 1}/{frames}: {found} found, {len(missed)} missed", file=sys.stderr, flush=True)
             if not gt.has_loop(i):
                 continue
             if r.loop is not None and np.any(np.abs(gt.matches(i) - r.loop.match) <= MARGIN):
@@ -93,8 +95,6 @@ def run(frames: int, sequence: int, seed: int, cache: Path, config: str | None, 
                 kind = "other_candidate" if r.candidate is not None else "no_candidate"
             missed.append({"frame": i, "kind": kind, "candidate": None if r.candidate is None else int(r.candidate), "inliers": int(r.candidate_inliers or 0),
                            "descriptor_rank": desc_rank, "word_rank": word_rank, "locations": len(det.map)})
-            if (i + 1) % 1000 == 0:
-                print(f"{i + 1}/{frames}: {found} found, {len(missed)} missed", file=sys.stderr, flush=True)
     not_searched = [m for m in missed if m["kind"] == "not_searched"]
     return {
         "queries": found + len(missed), "found": found, "missed": len(missed),

@@ -3,8 +3,9 @@
 Comparing a frame with every image is one matrix-vector product, linear in the map: about 1 ms
 per frame at 50,000 images of 64 dimensions, and it would be ten times that at 500,000. The graph
 answers the same question, which images are nearest, by walking a navigable small-world graph
-(Malkov & Yashunin 2018): about 0.1 ms at 50,000 images, and growing with the logarithm of the
-map. It is approximate; with the settings below, the three locations whose nearest images are
+(Malkov & Yashunin 2018): about 0.15 ms at 50,000 images, and growing with the logarithm of the
+map, but inserting each image costs 0.2-0.6 ms in a running detector (docs/scale.md), so it pays
+only in maps past about 100,000 images. It is approximate; with the settings below, the three locations whose nearest images are
 nearest were the exact ones for every one of 400 frames at 50,000 images, on both drives of
 docs/scale.md.
 
@@ -23,8 +24,8 @@ from .types import Metric
 # Links per node, and the candidate lists of insertion and search. Inserted one at a time, a graph
 # with 32 links and an insertion depth of 64 strands revisits: on the drives of
 # tests/test_image_graph.py (streets driven three times) its nearest location was wrong for one
-# frame in six; with 48 links and depth 200, for none of 600 (insertion: 0.09 ms an image at
-# 50,000 images of 64 dimensions). A search asks for at least SEARCH_DEPTH candidates.
+# frame in six; with 48 links and depth 200, for none of 600 (insertion: 0.08 ms an image at
+# 50,000 images of 64 dimensions with the graph in the cache). A search asks for at least SEARCH_DEPTH candidates.
 LINKS = 48
 INSERT_DEPTH = 200
 SEARCH_DEPTH = 128

@@ -187,8 +187,8 @@ class LocationMap:
         of the most similar ones (ties: the older location), so the number of locations searched
         per frame stops growing with the map. With ``search="hnsw"`` they are the ``limit``
         locations whose nearest images the HNSW graph finds nearest, without ``t_llc``: its
-        normalisation needs the distance to every location (with three proposals it held one
-        back in 1 of 400 frames at 21,815 images and in none at 50,000, docs/scale.md).
+        normalisation needs the distance to every location, and on long drives the few most
+        similar locations pass it anyway.
         """
         if not self.locations:
             return []
