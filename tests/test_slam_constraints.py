@@ -187,7 +187,7 @@ def test_loop_errors_compare_lidar_constraints_with_camera_ground_truth():
 
 def test_pair_errors_see_what_differs_between_two_visits_not_what_they_share():
     """summary.json's loop_pairs_*_error: the trajectory's own relative pose between a loop's two keyframes."""
-    from loopclosure_slam.pipeline import pair_errors
+    from loopclosure_slam.geometry import pair_errors
 
     rng = np.random.default_rng(8)
     truth = np.stack([random_pose(rng) for _ in range(6)])

@@ -65,6 +65,12 @@ def test_the_plot_has_error_panels_when_there_is_a_ground_truth(tmp_path):
     write_plot(tmp_path / "plain.png", moved, moved, None, [], "test")
     aligned, plain = mpimg.imread(tmp_path / "aligned.png"), mpimg.imread(tmp_path / "plain.png")
     assert aligned.shape[0] > plain.shape[0] and aligned.shape[1] > plain.shape[1]  # 2x2 panels with the truth
+    # with loops, each trajectory's error between a loop's two keyframes is marked too
+    from loopclosure_slam.constraints import LoopConstraint
+
+    loop = LoopConstraint(3, 57, np.linalg.inv(truth[3]) @ truth[57], np.eye(6), 50, 1.0)
+    write_plot(tmp_path / "loops.png", moved, truth, truth, [loop], "test")
+    assert mpimg.imread(tmp_path / "loops.png").shape == aligned.shape
 
 
 def test_kitti_and_tum_formats():

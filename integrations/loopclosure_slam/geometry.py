@@ -49,6 +49,13 @@ def pose_error(T_est: np.ndarray, T_ref: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(E[:3, 3])), rotation_angle_deg(E[:3, :3])
 
 
+def pair_errors(pairs, estimate: np.ndarray, truth: np.ndarray) -> list[tuple[float, float]]:
+    """(translation, rotation in degrees) error of a trajectory's own relative pose between each
+    pair of poses (i, j) against the ground truth's: what a loop between them can correct, unlike
+    the ATE, which also holds errors both visits of a place share."""
+    return [pose_error(relative(estimate[i], estimate[j]), relative(truth[i], truth[j])) for i, j in pairs]
+
+
 def change_frame(T_a: np.ndarray, T_a_b: np.ndarray) -> np.ndarray:
     """Express a motion of frame a in frame b, where T_a_b maps b coordinates into a:
     ``T_b = T_a_b^-1 @ T_a @ T_a_b`` (e.g. a camera-frame KITTI pose into the LiDAR frame)."""

@@ -58,14 +58,15 @@ def write_plot(path: Path, odometry: np.ndarray, optimized: np.ndarray, ground_t
     """The trajectories seen from above (x, z of camera-frame KITTI poses), each aligned to the
     ground truth as the ATE is (the best rigid motion, as evo's ``-a``): odometry and optimised
     with the loop constraints between their two poses, the error along each trajectory in colour,
-    and the error against the distance driven."""
+    and the error against the distance driven beside each trajectory's error between the two
+    keyframes of every loop (what the loops correct)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection
 
-    from .geometry import align_rigid, transform_points
+    from .geometry import align_rigid, pair_errors, transform_points
 
     odo = odometry[:, :3, 3]
     opt = optimized[:, :3, 3]
@@ -92,7 +93,7 @@ def write_plot(path: Path, odometry: np.ndarray, optimized: np.ndarray, ground_t
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
-    ax.set_title(title + (" (aligned to the ground truth as the ATE)" if ground_truth is not None else ""))
+    ax.set_title(title + ("\n(aligned to the ground truth as the ATE)" if ground_truth is not None else ""), fontsize=10)
     ax.legend(loc="best", fontsize=8)
     if ground_truth is not None:
         err_odo = np.linalg.norm(odo - gt, axis=1)
@@ -119,10 +120,19 @@ def write_plot(path: Path, odometry: np.ndarray, optimized: np.ndarray, ground_t
         e.plot(driven, err_opt, color="tab:blue", label=f"optimised (ATE {ate_opt:.3f} m)")
         for c in loops:
             e.axvline(driven[c.j], color="tab:green", lw=0.3, alpha=0.4)
+        if loops:  # what the loops correct: the error between the two visits of each place
+            pairs = [(c.i, c.j) for c in loops]
+            at = driven[[j for _, j in pairs]]
+            for traj, style, name in ((odometry, dict(color="tab:red", marker="x"), "odometry"),
+                                      (optimized, dict(edgecolors="tab:blue", marker="o", facecolors="none"), "optimised")):
+                between = [t for t, _ in pair_errors(pairs, traj, ground_truth)]
+                e.scatter(at, between, s=22, lw=1.0, zorder=5, **style,
+                          label=f"{name}, between a loop's two keyframes (median {np.median(between):.3f} m)")
         e.set_xlabel("distance driven [m]")
-        e.set_ylabel("position error after alignment [m]")
-        e.set_title("error against distance (green: keyframes that closed a loop)")
-        e.legend(loc="best")
+        e.set_ylabel("error [m]")
+        e.set_title("position error after alignment against distance (green: keyframes that closed a loop)\n"
+                    "markers: each trajectory's error between the two keyframes of a loop", fontsize=10)
+        e.legend(loc="best", fontsize=8)
     buf = io.BytesIO()
     fig.tight_layout()
     fig.savefig(buf, format="png", dpi=100)

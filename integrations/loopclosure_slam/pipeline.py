@@ -21,7 +21,7 @@ from loopclosure.io import atomic_write_text
 
 from .api import LoopCloser, LoopCloserOptions, LoopResult
 from .constraints import LoopConstraint, RegistrationParams
-from .geometry import ate_rmse, change_frame, invert, pose_error, relative
+from .geometry import ate_rmse, change_frame, invert, pair_errors, pose_error, relative
 from .kitti import open_sequence
 from .odometry import KeyframePolicy, KeyframeSelector, LidarOdometry, kiss_config
 from .outputs import write_loops, write_plot, write_slam_page, write_trajectories
@@ -178,13 +178,6 @@ def loop_errors(constraints: list[LoopConstraint], gt_camera: np.ndarray, T_cam_
             truth = change_frame(relative(gt_camera[c.i], gt_camera[c.j]), T_cam_velo)
             out.append(pose_error(c.T_i_j, truth))
     return out
-
-
-def pair_errors(pairs: list[tuple[int, int]], estimate: np.ndarray, truth: np.ndarray) -> list[tuple[float, float]]:
-    """(translation m, rotation deg) error of the trajectory's own relative pose between each pair
-    of keyframes (i, j) against the ground truth's: what a loop between them can correct, unlike
-    the ATE, which also holds errors both visits of a place share."""
-    return [pose_error(relative(estimate[i], estimate[j]), relative(truth[i], truth[j])) for i, j in pairs]
 
 
 def _error_summary(errors: list[tuple[float, float]]) -> dict:
