@@ -84,10 +84,11 @@ def drift(model: str, seed: int, frames: int, traffic_per_km: float, world_name:
         estimate.append(pose)
         truth.append(seq.lidar_pose(i))
     seconds = time.perf_counter() - t0
-    score = relative_drift(np.array(estimate), np.array(truth), SEGMENTS_M)
+    estimate, truth = np.array(estimate), np.array(truth)
+    score = relative_drift(estimate, truth, SEGMENTS_M)
     scores = {k: round(v, 4) if isinstance(v, float) else v for k, v in score.items()}
     return {"world": world_name, "lidar": model, "instant": instant, "seed": seed, "frames": frames, "fps": seq.fps,
-            "traffic_per_km": traffic_per_km, **scores, **error_split(np.array(estimate), np.array(truth)),
+            "traffic_per_km": traffic_per_km, **scores, **error_split(estimate, truth),
             "seconds": round(seconds, 1)}
 
 
@@ -120,8 +121,7 @@ def main() -> None:
     given = " ".join(f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
                      for k, v in vars(args).items() if k not in ("out", "instant"))
     result = {"command": f"python benchmarks/sim_odometry.py {given}" + (" --instant" if args.instant else ""),
-              "load_average": os.getloadavg(),
-        "published": PUBLISHED, "rows": rows}
+              "load_average": os.getloadavg(), "published": PUBLISHED, "rows": rows}
     args.out.write_text(json.dumps(result, indent=2) + "\n")
 
 

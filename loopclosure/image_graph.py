@@ -53,23 +53,19 @@ class ImageGraph:
         row = np.asarray(g, dtype=np.float32).reshape(1, -1)
         self._index.add(np.ascontiguousarray(self._unit(row)))
 
-    def search(self, g: np.ndarray, n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """The (up to) ``k`` nearest of the first ``n`` images: their indices and distances, nearest
-        first (euclidean distance; for cosine, 1 - cosine similarity)."""
+    def search(self, g: np.ndarray, n: int, k: int) -> np.ndarray:
+        """The indices of the (up to) ``k`` nearest of the first ``n`` images, nearest first."""
         n = min(int(n), len(self))
         if n <= 0 or k <= 0:
-            return np.zeros(0, np.int64), np.zeros(0)
+            return np.zeros(0, np.int64)
         faiss = self._faiss
         params = faiss.SearchParametersHNSW()
         params.efSearch = max(SEARCH_DEPTH, int(k))
-        selector = faiss.IDSelectorRange(0, n)
+        selector = faiss.IDSelectorRange(0, n)  # kept referenced: params does not own it
         params.sel = selector
         q = np.ascontiguousarray(self._unit(np.asarray(g, dtype=np.float32).reshape(1, -1)))
-        squared, ids = self._index.search(q, min(int(k), n), params=params)
-        keep = ids[0] >= 0
-        squared, ids = np.maximum(squared[0][keep], 0.0).astype(np.float64), ids[0][keep].astype(np.int64)
-        # unit vectors: |a - b|^2 = 2 - 2 cos(a, b)
-        return ids, (squared / 2.0 if self._cosine else np.sqrt(squared))
+        _, ids = self._index.search(q, min(int(k), n), params=params)
+        return ids[0][ids[0] >= 0].astype(np.int64)
 
     def _unit(self, rows: np.ndarray) -> np.ndarray:
         if not self._cosine:

@@ -91,7 +91,7 @@ class ImageDescriptors:
         n = min(n, self.n)
         k = GRAPH_NEIGHBOURS
         while True:
-            ids, _ = self._graph.search(g, n, k)
+            ids = self._graph.search(g, n, k)
             found = list(dict.fromkeys(self.location[ids].tolist()))  # distinct, nearest first
             if len(found) >= limit or k >= n:
                 return found[:limit]
@@ -149,7 +149,6 @@ class LocationMap:
         self.new_index = new_index
         self.update_rule = update
         self.compare = compare
-        self.search = search
         # every image's descriptor, kept only where proposals compare with images
         self.images = ImageDescriptors(metric, search) if compare == "nearest_image" else None
         self.locations: list[Location] = []
@@ -159,6 +158,11 @@ class LocationMap:
 
     def __len__(self) -> int:
         return len(self.locations)
+
+    @property
+    def search(self) -> NearestImageSearch:
+        """How the nearest images are found (``exact`` where proposals compare location descriptors)."""
+        return "exact" if self.images is None else self.images.search
 
     @property
     def descriptors(self) -> np.ndarray:
@@ -193,7 +197,7 @@ class LocationMap:
         if not self.locations:
             return []
         n = len(self.image_location) if eligible is None else eligible
-        if self.compare == "nearest_image" and self.search == "hnsw":
+        if self.search == "hnsw":
             if limit is None:
                 raise ValueError("an HNSW search proposes a fixed number of locations: give limit")
             proposed = set(self.images.nearest_locations(g, n, len(self.locations), limit))
