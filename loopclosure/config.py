@@ -70,6 +70,9 @@ class DetectorConfig(_Section):
         0, ge=0, description="also search this many locations whose best old-enough image shares the most fine "
         "words with the frame (each descriptor's two nearest shared words; IDF-weighted votes over every image, "
         "loopclosure.image_words); needs an index with shared words (obindex-ivf, float-index); 0: none")
+    image_word_island: int = Field(
+        0, ge=0, description="image word proposals score an image by the sum over it and this many images either "
+        "side (consecutive views of a place share its words); 0: each image alone")
     follow_belief: int = Field(
         0, ge=0, description="also search the locations of the filter's most probable image and this many images "
         "after it, so a revisit being tracked survives a weak proposal; 0: HTMap")

@@ -370,7 +370,8 @@ class LoopDetector:
                     extra |= set(self.words.most_similar(frame_words, self.word_proposals))
                 if self.image_words is not None:  # places whose images share the frame's fine words
                     self.image_words.admit(eligible)
-                    extra |= set(self.image_words.most_similar(nearest_words, p.image_word_proposals))
+                    extra |= set(self.image_words.most_similar(nearest_words, p.image_word_proposals,
+                                                               p.image_word_island))
                 if extra:
                     proposals = sorted(set(proposals) | extra)
         with _timed(timings, "search"):

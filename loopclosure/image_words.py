@@ -214,23 +214,35 @@ class ImageWords:
                                                                     minlength=run.count)
         return scores
 
-    def most_similar(self, nearest: np.ndarray, limit: int) -> list[int]:
-        """Up to ``limit`` locations, most similar first, by the score of their best counted image
-        (ties: the older image); only locations with an image that shares a word."""
+    def best_images(self, nearest: np.ndarray, limit: int, island: int = 0) -> np.ndarray:
+        """The best counted images that share a word with the frame, best first (ties: the older
+        image): enough of them to hold ``limit`` locations, where that many locations scored. With
+        ``island``, an image scores the sum over itself and the ``island`` images either side."""
         if limit <= 0 or not self.counted:
-            return []
+            return np.zeros(0, np.int64)
         scores = self.scores(nearest)
+        if island:  # consecutive views of a place each share some of its words
+            scores = np.convolve(scores, np.ones(2 * island + 1))[island:island + scores.size]
         locations = self.locations[: self.counted]
         take = 64
-        while True:  # the best images, widened until they hold ``limit`` locations or all that scored
+        while True:  # widened until they hold ``limit`` locations or all that scored
             top = np.flatnonzero(scores > 0) if take >= scores.size else \
                 np.argpartition(-scores, take)[:take]
             top = top[scores[top] > 0]
             top = top[np.lexsort((top, -scores[top]))]  # best first; ties: the older image
-            chosen = list(dict.fromkeys(locations[top].tolist()))
-            if len(chosen) >= limit or take >= scores.size:
-                return chosen[:limit]
+            if np.unique(locations[top]).size >= limit or take >= scores.size:
+                return top
             take *= 4
+
+    def locations_of(self, images: np.ndarray, limit: int) -> list[int]:
+        """The first ``limit`` distinct locations of ``images``, in their order."""
+        return list(dict.fromkeys(self.locations[images].tolist()))[:limit]
+
+    def most_similar(self, nearest: np.ndarray, limit: int, island: int = 0) -> list[int]:
+        """Up to ``limit`` locations, most similar first, by the score of their best counted image
+        (ties: the older image; ``island`` as in ``best_images``); only locations with an image that
+        shares a word."""
+        return self.locations_of(self.best_images(nearest, limit, island), limit)
 
     @property
     def nbytes(self) -> int:

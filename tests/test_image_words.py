@@ -85,6 +85,27 @@ def test_the_location_of_the_image_sharing_the_most_fine_words_ranks_first():
     assert ImageWords(V).most_similar(query, 2) == []
 
 
+def test_an_island_of_consecutive_images_outranks_one_image_sharing_more_words():
+    rng = np.random.default_rng(3)
+    V2 = 1024  # enough fine words that random images share next to none
+    query = rng.integers(0, V2, (60, 2))
+    images = [rng.integers(0, V2, (60, 2)) for _ in range(40)]
+    images[5] = np.vstack([query[:20], images[5][20:]])  # location 0: one image shares 20 of the words
+    for k in range(25, 30):  # location 1: five consecutive views share 12 each, a run of the place
+        images[k] = np.vstack([query[(k - 25) * 8:(k - 25) * 8 + 12], images[k][12:]])
+    iw = ImageWords(V2, stop_fraction=1.0, stop_minimum=0)
+    for k, nearest in enumerate(images):
+        iw.add(k // 20, nearest)
+    iw.admit(40)
+    assert iw.best_images(query, 1)[0] == 5 and iw.most_similar(query, 1) == [0]
+    best = iw.best_images(query, 1, island=2)
+    assert best[0] == 27 and iw.locations_of(best, 2) == [1, 0]  # the island's centre first
+    one = ImageWords(V2, stop_fraction=1.0, stop_minimum=0)
+    one.add(0, images[5])
+    one.admit(1)
+    assert one.best_images(query, 1, island=2).tolist() == [0]  # fewer images than an island
+
+
 def test_a_fine_word_is_the_ordered_pair_of_nearest_shared_words():
     nearest = np.array([[3, 5], [5, 3], [3, 5], [0, 0]])
     assert fine_words(nearest, 10).tolist() == [0, 35, 53]
@@ -92,9 +113,11 @@ def test_a_fine_word_is_the_ordered_pair_of_nearest_shared_words():
         ImageWords(50_000)
 
 
-def test_image_word_proposals_find_the_revisit_the_descriptor_does_not_propose():
+@pytest.mark.parametrize("island", [0, 2])
+def test_image_word_proposals_find_the_revisit_the_descriptor_does_not_propose(island):
     alone = revisit_loops_with_an_uninformative_descriptor(consistency="false")
-    by_images = revisit_loops_with_an_uninformative_descriptor(consistency="false", image_word_proposals=1)
+    by_images = revisit_loops_with_an_uninformative_descriptor(consistency="false", image_word_proposals=1,
+                                                               image_word_island=island)
     assert by_images >= 0.8 * REVISITS and by_images >= 2 * alone, (alone, by_images)
 
 
