@@ -215,9 +215,10 @@ class ImageWords:
         return scores
 
     def best_images(self, nearest: np.ndarray, limit: int, island: int = 0) -> np.ndarray:
-        """The best counted images that share a word with the frame, best first (ties: the older
-        image): enough of them to hold ``limit`` locations, where that many locations scored. With
-        ``island``, an image scores the sum over itself and the ``island`` images either side."""
+        """The best counted images that score above zero, best first (ties: the older image): enough
+        of them to hold ``limit`` locations, where that many locations scored. An image scores the IDF
+        of the fine words it shares with the frame, or with ``island`` the sum of that over itself and
+        the ``island`` images either side."""
         if limit <= 0 or not self.counted:
             return np.zeros(0, np.int64)
         scores = self.scores(nearest)
