@@ -163,8 +163,9 @@ class ImageWords:
 
     def admit(self, eligible: int) -> None:
         """Count the images up to ``eligible`` (the map's images old enough to be candidates)."""
-        while min(eligible - self.counted, len(self.pending)) > 0:  # a loaded map's: runs of RUN_IMAGES at most
-            self._admit(min(eligible - self.counted, len(self.pending), RUN_IMAGES))
+        # at most RUN_IMAGES at a time: a loaded map admits all its images at once
+        while (take := min(eligible - self.counted, len(self.pending), RUN_IMAGES)) > 0:
+            self._admit(take)
 
     def _admit(self, take: int) -> None:
         words = self.pending[:take]
