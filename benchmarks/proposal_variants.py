@@ -17,6 +17,7 @@ compare between variants run on the same machine, alone).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import subprocess
 import sys
@@ -47,6 +48,12 @@ def score(records, gt, frames: int) -> dict:
             "stages_median_ms_last_1000": {k: round(float(np.median(records[k][last])), 2) for k in STAGE_NAMES}}
 
 
+def _shown(path: Path) -> Path:
+    """A path as a command in the repository gives it: relative to the root where it lies inside."""
+    path = path.resolve()
+    return path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seed", type=int, default=0)
@@ -68,7 +75,9 @@ def main() -> None:
     gt = _sequence(args.sequence, args.seed).ground_truth()
     rows = []
     for k, variant in enumerate(args.variant):
-        out = args.cache / f"variant-seed{args.seed}-{args.frames}-{k}.npz"
+        # named by the variant, so that invocations run side by side do not share a records file
+        tag = hashlib.sha1(f"{args.config} {variant}".encode()).hexdigest()[:10]
+        out = args.cache / f"variant-seed{args.seed}-{args.frames}-{tag}.npz"
         print(f"variant {k + 1}/{len(args.variant)}: {variant}", file=sys.stderr, flush=True)
         subprocess.run([sys.executable, __file__, "--seed", str(args.seed), "--frames", str(args.frames),
                         "--sequence", str(args.sequence), "--cache", str(args.cache), "--config", args.config,
@@ -77,7 +86,7 @@ def main() -> None:
         print(json.dumps(rows[-1]), flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     command = " ".join(["python benchmarks/proposal_variants.py", f"--seed {args.seed}", f"--frames {args.frames}",
-                        *[f'--variant "{v}"' for v in args.variant]])
+                        *[f'--variant "{v}"' for v in args.variant], f"--out {_shown(args.out)}"])
     args.out.write_text(json.dumps({"command": command, "config": args.config, "margin": MARGIN, "rows": rows},
                                    indent=2) + "\n")
 

@@ -73,6 +73,10 @@ class DetectorConfig(_Section):
     image_word_island: int = Field(
         0, ge=0, description="image word proposals score an image by the sum over it and this many images either "
         "side (consecutive views of a place share its words); 0: each image alone")
+    image_word_assignments: int = Field(
+        1, ge=1, le=3, description="fine words each of the frame's descriptors looks up in the image word "
+        "proposals: 1 its own (the pair of its two nearest shared words); 2 also that pair reversed; 3 also its "
+        "nearest with its third nearest shared word (a revisit's descriptor near a word boundary swaps them)")
     follow_belief: int = Field(
         0, ge=0, description="also search the locations of the filter's most probable image and this many images "
         "after it, so a revisit being tracked survives a weak proposal; 0: HTMap")

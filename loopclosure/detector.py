@@ -19,7 +19,7 @@ from .errors import ConfigError, PluginError
 from .feature_store import FeatureStore
 from .io import to_gray, to_uint8
 from .image_graph import GRAPH_METRICS
-from .image_words import ImageWords
+from .image_words import ImageWords, nearest_needed, query_words
 from .locations import LocationMap
 from .recent import RECENT_SECONDS, RecentWindow
 from .types import (Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LocalIndex, LoopClosure, Matcher,
@@ -348,9 +348,12 @@ class LoopDetector:
         expected = self._expected_images(frame.index, eligible)
         with _timed(timings, "proposals"):
             # the assignment the search of the proposed locations then reuses (one per frame)
-            frame_words = nearest_words = None
+            frame_words = nearest_words = query = None
             if self.image_words is not None:
-                nearest_words = self._word_source.shared_words(feats.descriptors, nearest=2)
+                assignments = p.image_word_assignments
+                nearest_words = self._word_source.shared_words(feats.descriptors, nearest=nearest_needed(assignments))
+                query = query_words(nearest_words, assignments)
+                nearest_words = np.ascontiguousarray(nearest_words[:, :2])
                 frame_words = nearest_words[:, 0]
             elif self.words is not None:
                 frame_words = self._word_source.shared_words(feats.descriptors)
@@ -370,7 +373,7 @@ class LoopDetector:
                     extra |= set(self.words.most_similar(frame_words, self.word_proposals))
                 if self.image_words is not None:  # places whose images share the frame's fine words
                     self.image_words.admit(eligible)
-                    extra |= set(self.image_words.most_similar(nearest_words, p.image_word_proposals,
+                    extra |= set(self.image_words.most_similar(query, p.image_word_proposals,
                                                                p.image_word_island))
                 if extra:
                     proposals = sorted(set(proposals) | extra)

@@ -135,6 +135,28 @@ def fine_words(nearest: np.ndarray, vocabulary_size: int) -> np.ndarray:
     return words[keep]
 
 
+# the (nearest, second nearest) pairs of a frame's descriptor's nearest shared words that each
+# number of assignments looks up: its own fine word, that pair reversed, its nearest with its third
+QUERY_PAIRS = ((0, 1), (1, 0), (0, 2))
+
+
+def query_words(nearest: np.ndarray, assignments: int) -> np.ndarray:
+    """The word pairs (rows x 2) a frame's descriptors look up, from their nearest shared words
+    (rows x 2, or rows x 3 for three assignments): each descriptor's own fine word, and with
+    ``assignments`` 2 or 3 also the pairs of ``QUERY_PAIRS`` after it. A revisit's descriptor that
+    lies near the boundary of its words swaps its two nearest, or its second and third, and so
+    has another fine word than the mapped one."""
+    if not 1 <= assignments <= len(QUERY_PAIRS):
+        raise ValueError(f"assignments must be in [1, {len(QUERY_PAIRS)}], got {assignments}")
+    nearest = np.asarray(nearest)
+    return np.concatenate([nearest[:, list(pair)] for pair in QUERY_PAIRS[:assignments]])
+
+
+def nearest_needed(assignments: int) -> int:
+    """How many nearest shared words per descriptor ``query_words`` takes for ``assignments``."""
+    return 1 + max(max(pair) for pair in QUERY_PAIRS[:assignments])
+
+
 class ImageWords:
     """Fine words of every mapped image, and the images (and their locations) most like a frame."""
 

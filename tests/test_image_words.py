@@ -6,7 +6,7 @@ import pytest
 from loopclosure import LoopDetector
 from loopclosure.config import load_config
 from loopclosure.errors import ConfigError
-from loopclosure.image_words import ImageWords, fine_words
+from loopclosure.image_words import ImageWords, fine_words, nearest_needed, query_words
 from loopclosure.persistence import load_map, save_map
 
 from test_detector import REVISITS, panorama_sequence, revisit_loops_with_an_uninformative_descriptor
@@ -113,11 +113,40 @@ def test_a_fine_word_is_the_ordered_pair_of_nearest_shared_words():
         ImageWords(50_000)
 
 
-@pytest.mark.parametrize("island", [0, 2])
-def test_image_word_proposals_find_the_revisit_the_descriptor_does_not_propose(island):
+def test_more_assignments_look_up_the_pair_reversed_and_the_nearest_with_the_third():
+    nearest = np.array([[3, 5, 7], [1, 2, 4]])
+    assert [nearest_needed(n) for n in (1, 2, 3)] == [2, 2, 3]
+    assert query_words(nearest[:, :2], 1).tolist() == [[3, 5], [1, 2]]
+    assert query_words(nearest, 3).tolist() == [[3, 5], [1, 2], [5, 3], [2, 1], [3, 7], [1, 4]]
+    with pytest.raises(ValueError, match="assignments"):
+        query_words(nearest, 4)
+
+
+def test_a_revisit_whose_descriptors_swapped_their_words_is_found_with_more_assignments():
+    rng = np.random.default_rng(5)
+    V2 = 1024  # enough fine words that random images share next to none
+    images = [rng.integers(0, V2, (65, 3)) for _ in range(40)]
+    place = images[30]
+    query = np.vstack([place[:20][:, [1, 0, 2]],  # the revisit: 20 descriptors swapped their two nearest words,
+                       place[20:40][:, [0, 2, 1]],  # 20 their second and third nearest,
+                       rng.integers(0, V2, (25, 3))])  # and 25 match nothing of the place
+    images[9][:25] = query[40:]  # a look-alike that holds those 25 of the frame's own fine words
+    iw = ImageWords(V2, stop_fraction=1.0, stop_minimum=0)
+    for k, nearest in enumerate(images):
+        iw.add(k // 20, nearest[:, :2])
+    iw.admit(40)
+    shared = [iw.scores(query_words(query if n == 3 else query[:, :2], n))[30] for n in (1, 2, 3)]
+    assert shared[0] == 0 < shared[1] < shared[2]
+    assert iw.best_images(query_words(query[:, :2], 2), 1)[0] == 9
+    assert iw.best_images(query_words(query, 3), 1)[0] == 30 and iw.most_similar(query_words(query, 3), 1) == [1]
+
+
+@pytest.mark.parametrize("island, assignments", [(0, 1), (2, 1), (1, 3)])
+def test_image_word_proposals_find_the_revisit_the_descriptor_does_not_propose(island, assignments):
     alone = revisit_loops_with_an_uninformative_descriptor(consistency="false")
     by_images = revisit_loops_with_an_uninformative_descriptor(consistency="false", image_word_proposals=1,
-                                                               image_word_island=island)
+                                                               image_word_island=island,
+                                                               image_word_assignments=assignments)
     assert by_images >= 0.8 * REVISITS and by_images >= 2 * alone, (alone, by_images)
 
 

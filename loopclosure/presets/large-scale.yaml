@@ -23,6 +23,10 @@ detector:
   # and those holding the filter's peak image and the five after it: a revisit being tracked
   # goes on where the global descriptor alone would not propose it
   follow_belief: 5
+  # the filter's two most probable images are verified, the second when the first is not a loop:
+  # on all 21,815 frames of two drives 18 / 9 more loops found, 6 fewer / 4 more false ones
+  # (docs/scale.md)
+  verify_candidates: 2
 index:
   name: obindex-ivf
   options:
