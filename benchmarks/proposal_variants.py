@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -46,12 +47,6 @@ def score(records, gt, frames: int) -> dict:
             "images_searched_median_last_1000": float(np.median(records["images_searched"][last])),
             "median_ms_last_1000": round(float(np.median(records["wall_ms"][last])), 2),
             "stages_median_ms_last_1000": {k: round(float(np.median(records[k][last])), 2) for k in STAGE_NAMES}}
-
-
-def _shown(path: Path) -> Path:
-    """A path as a command in the repository gives it: relative to the root where it lies inside."""
-    path = path.resolve()
-    return path.relative_to(ROOT) if path.is_relative_to(ROOT) else path
 
 
 def main() -> None:
@@ -85,8 +80,7 @@ def main() -> None:
         rows.append({"variant": variant, **score(np.load(out), gt, args.frames)})
         print(json.dumps(rows[-1]), flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    command = " ".join(["python benchmarks/proposal_variants.py", f"--seed {args.seed}", f"--frames {args.frames}",
-                        *[f'--variant "{v}"' for v in args.variant], f"--out {_shown(args.out)}"])
+    command = "python benchmarks/proposal_variants.py " + shlex.join(sys.argv[1:])  # as given, like scale.py's
     args.out.write_text(json.dumps({"command": command, "config": args.config, "margin": MARGIN, "rows": rows},
                                    indent=2) + "\n")
 
