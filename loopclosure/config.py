@@ -77,6 +77,11 @@ class DetectorConfig(_Section):
         1, ge=1, le=3, description="fine words each of the frame's descriptors looks up in the image word "
         "proposals: 1 its own (the pair of its two nearest shared words); 2 also that pair reversed; 3 also its "
         "nearest with its third nearest shared word (a revisit's descriptor near a word boundary swaps them)")
+    image_word_max_hamming: int | None = Field(
+        None, ge=0, le=64, description="image word proposals count a shared fine word only where the two "
+        "descriptors' 64-bit signatures (a binary descriptor's first 64 bits, a float one's signs) differ in at "
+        "most this many bits (Hamming embedding): look-alike places share fine words, the same corners share "
+        "their bits as well; 8 bytes more per mapped descriptor; None: every shared fine word counts")
     follow_belief: int = Field(
         0, ge=0, description="also search the locations of the filter's most probable image and this many images "
         "after it, so a revisit being tracked survives a weak proposal; 0: HTMap")
@@ -95,6 +100,10 @@ class DetectorConfig(_Section):
         "auto", description="verification model: essential: a calibrated essential matrix, inliers in front of "
         "both cameras (the source's intrinsics, else a prior camera); fundamental: HTMap's fundamental matrix; "
         "auto: essential where the source gives the intrinsics of both images, else fundamental")
+    verify_image_words: int = Field(
+        0, ge=0, description="also verify, after the other candidates, this many old-enough images that share "
+        "the most fine words with the frame (those the image word proposals rank; needs image_word_proposals), "
+        "so a revisit whose location's own search ranks another image first is still verified; 0: none")
     verify_best_scored: bool = Field(
         True, description="also verify the image this frame's own search scores highest, when the filter ranks "
         "another first (HTMap: no)")

@@ -171,7 +171,11 @@ class LoopDetector:
             if not isinstance(probe, WordIndex):
                 raise ConfigError(f"detector.image_word_proposals needs an index with shared words (obindex-ivf, "
                                   f"float-index); index plugin {self._index_spec.name!r} has none")
-            self.image_words = ImageWords(probe.vocabulary_size)
+            self.image_words = ImageWords(probe.vocabulary_size, max_hamming=c.detector.image_word_max_hamming)
+        # a flat search ignores both: it verifies from its search of every image
+        if c.detector.verify_image_words and not c.detector.image_word_proposals and not c.detector.flat:
+            raise ConfigError("detector.verify_image_words needs detector.image_word_proposals: the images it "
+                              "verifies are the ones those proposals rank")
         if self.word_proposals or self.image_words is not None:
             self._word_source = probe  # empty: it only assigns descriptors to the shared words
         if self.word_proposals:
@@ -349,6 +353,7 @@ class LoopDetector:
         with _timed(timings, "proposals"):
             # the assignment the search of the proposed locations then reuses (one per frame)
             frame_words = nearest_words = query = None
+            word_images: list[int] = []  # the images that share the most fine words, to verify as well
             if self.image_words is not None:
                 assignments = p.image_word_assignments
                 nearest_words = self._word_source.shared_words(feats.descriptors, nearest=nearest_needed(assignments))
@@ -373,8 +378,10 @@ class LoopDetector:
                     extra |= set(self.words.most_similar(frame_words, self.word_proposals))
                 if self.image_words is not None:  # places whose images share the frame's fine words
                     self.image_words.admit(eligible)
-                    extra |= set(self.image_words.most_similar(query, p.image_word_proposals,
-                                                               p.image_word_island))
+                    best = self.image_words.best_images(query, p.image_word_proposals, p.image_word_island,
+                                                        feats.descriptors)
+                    extra |= set(self.image_words.locations_of(best, p.image_word_proposals))
+                    word_images = best[: p.verify_image_words].tolist()
                 if extra:
                     proposals = sorted(set(proposals) | extra)
         with _timed(timings, "search"):
@@ -384,6 +391,7 @@ class LoopDetector:
             if len(self.filter):
                 self.filter.update(likelihood_from_scores(len(self.filter), scores))
             candidates = self._candidates(scores, expected)
+            candidates += [int(i) for i in word_images if i not in candidates]  # verified last
         with _timed(timings, "verification"):
             loop, candidate, inliers = self._verify(frame, feats, candidates, eligible)
         with _timed(timings, "update"):
@@ -549,7 +557,7 @@ class LoopDetector:
         if self.words is not None:
             self.words.add(target, words)
         if self.image_words is not None:
-            self.image_words.add(target, nearest_words)
+            self.image_words.add(target, nearest_words, feats.descriptors)
         self.image_descriptors.append(g)
         self.image_cameras.append(None if frame.camera is None else np.asarray(frame.camera, dtype=np.float64))
         if self.calibration is not None:

@@ -16,6 +16,18 @@ frame are one run, and two runs are merged whenever the newer holds at least hal
 as the one before, up to ``RUN_IMAGES``), so a query looks its words up in one table per 6,765
 images and a few small runs, and adding an image costs O(log n) amortised moves of its words.
 About 2 bytes per (image, distinct fine word) are kept: some 2 KB per image of 1,000 ORB features.
+
+With ``max_hamming`` each posting also keeps a 64-bit *signature* of its descriptor (``signatures``:
+the first 64 bits of a binary descriptor, the signs of a float one's first 64 components), and a
+shared fine word counts only where the frame's descriptor's signature is within ``max_hamming``
+bits of the mapped one's: Hamming embedding (Jegou, Douze and Schmid, ECCV 2008). A fine word
+says only that two descriptors fell between the same two centroids, which the descriptors of any
+look-alike facade do as well; the same physical corner seen again also keeps most of its bits.
+On seed 0's 21,815-frame drive, of the 124 loop queries that the flat search found and the
+hierarchy missed, the two best locations by fine words held a true match for 9; with signatures
+within 12 of 64 bits for 43, and for 398 of 400 queries the hierarchy found, against 395
+(docs/scale.md). It costs 8 bytes per posting, and every descriptor is a posting (an image's
+descriptors that share a fine word each keep their signature).
 """
 
 from __future__ import annotations
@@ -54,6 +66,7 @@ class _Run:
     offsets: np.ndarray  # each posting's image, as its offset from ``first`` (uint16 where it fits)
     words: np.ndarray | None  # int32, each posting's word, ascending; None where the table says it
     starts: np.ndarray | None = None  # the table: where each word's postings start, and the end
+    signatures: np.ndarray | None = None  # uint64, each posting's descriptor signature (max_hamming)
 
     def ranges(self, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where each query word's postings begin and end."""
@@ -68,7 +81,7 @@ class _Run:
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.offsets, self.words, self.starts) if a is not None)
+        return sum(a.nbytes for a in (self.offsets, self.words, self.starts, self.signatures) if a is not None)
 
 
 def _table(words: np.ndarray, vocabulary: int) -> np.ndarray:
@@ -82,12 +95,13 @@ def _offset_type(count: int):
     return np.uint16 if count <= 1 << 16 else np.int32
 
 
-def _run(first: int, count: int, words: np.ndarray, images: np.ndarray, vocabulary: int) -> _Run:
+def _run(first: int, count: int, words: np.ndarray, images: np.ndarray, vocabulary: int,
+         signatures: np.ndarray | None = None) -> _Run:
     """A run of postings sorted by word then image (``images`` absolute), stored as compactly as it allows."""
     offsets = (images - first).astype(_offset_type(count))
     if count < TABLE_IMAGES:
-        return _Run(first, count, offsets, words.astype(np.int32))
-    return _Run(first, count, offsets, None, _table(words, vocabulary))
+        return _Run(first, count, offsets, words.astype(np.int32), signatures=signatures)
+    return _Run(first, count, offsets, None, _table(words, vocabulary), signatures)
 
 
 def _merged(older: _Run, newer: _Run, vocabulary: int) -> _Run:
@@ -99,6 +113,8 @@ def _merged(older: _Run, newer: _Run, vocabulary: int) -> _Run:
     map does not hold a copy of both runs' words."""
     count = older.count + newer.count
     kind = _offset_type(count)
+    signed = older.signatures is not None
+    signatures = np.empty(older.offsets.size + newer.offsets.size, np.uint64) if signed else None
     if count < TABLE_IMAGES:  # small runs: placed by their words (a table would cost more than them)
         at = np.searchsorted(older.words, newer.words, "right") + np.arange(newer.words.size)
         words = np.empty(older.words.size + newer.words.size, np.int32)
@@ -107,7 +123,9 @@ def _merged(older: _Run, newer: _Run, vocabulary: int) -> _Run:
         old[at] = False
         words[at], offsets[at] = newer.words, newer.offsets.astype(kind) + (newer.first - older.first)
         words[old], offsets[old] = older.words, older.offsets
-        return _Run(older.first, count, offsets, words)
+        if signed:
+            signatures[at], signatures[old] = newer.signatures, older.signatures
+        return _Run(older.first, count, offsets, words, signatures=signatures)
     older_starts = older.starts if older.starts is not None else _table(older.words, vocabulary)
     newer_starts = newer.starts if newer.starts is not None else _table(newer.words, vocabulary)
     offsets = np.empty(older.offsets.size + newer.offsets.size, kind)
@@ -120,7 +138,9 @@ def _merged(older: _Run, newer: _Run, vocabulary: int) -> _Run:
             at = np.repeat(before[lo:hi], np.diff(own[lo:hi + 1]))
             at += np.arange(own[lo], own[hi], dtype=np.int32)
             offsets[at] = moved[own[lo]:own[hi]]
-    return _Run(older.first, count, offsets, None, older_starts + newer_starts)
+            if signed:
+                signatures[at] = run.signatures[own[lo]:own[hi]]
+    return _Run(older.first, count, offsets, None, older_starts + newer_starts, signatures)
 
 
 def fine_words(nearest: np.ndarray, vocabulary_size: int) -> np.ndarray:
@@ -133,6 +153,18 @@ def fine_words(nearest: np.ndarray, vocabulary_size: int) -> np.ndarray:
     keep[0] = True
     np.not_equal(words[1:], words[:-1], out=keep[1:])
     return words[keep]
+
+
+def signatures(descriptors: np.ndarray) -> np.ndarray:
+    """Each descriptor's 64-bit signature: its first 64 bits where it is binary (uint8 rows), the signs
+    of its first 64 components where it is float (fewer bits, zero-filled, for shorter descriptors)."""
+    d = np.asarray(descriptors)
+    if d.ndim != 2:
+        raise ValueError(f"descriptors must be rows x D, got shape {d.shape}")
+    bits = d[:, :8] if d.dtype == np.uint8 else np.packbits(d[:, :64] > 0, axis=1)
+    out = np.zeros((len(d), 8), np.uint8)
+    out[:, :bits.shape[1]] = bits
+    return out.view("<u8").ravel()
 
 
 # the (nearest, second nearest) pairs of a frame's descriptor's nearest shared words that each
@@ -161,27 +193,52 @@ class ImageWords:
     """Fine words of every mapped image, and the images (and their locations) most like a frame."""
 
     def __init__(self, vocabulary_size: int, stop_fraction: float = STOP_FRACTION,
-                 stop_minimum: int = STOP_MINIMUM) -> None:
+                 stop_minimum: int = STOP_MINIMUM, max_hamming: int | None = None) -> None:
         if not 1 <= vocabulary_size <= 46340:  # vocabulary_size ** 2 fine words fit in int32
             raise ValueError(f"vocabulary_size must be in [1, 46340], got {vocabulary_size}")
+        if max_hamming is not None and not 0 <= max_hamming <= 64:
+            raise ValueError(f"max_hamming must be in [0, 64] bits of a signature, got {max_hamming}")
         self.vocabulary_size = vocabulary_size
+        self.max_hamming = max_hamming  # None: every shared fine word counts, and no signature is kept
         self.stop_fraction, self.stop_minimum = stop_fraction, stop_minimum
         self.runs: list[_Run] = []
         self.frequency = np.zeros(0, np.int32)  # counted images holding each fine word (grown on demand)
         self.counted = 0  # images [0, counted) are in the runs
-        self.pending: list[np.ndarray] = []  # fine words of the images after them
+        # fine words of the images after them, ascending (with max_hamming: every descriptor's, and
+        # their signatures in the same order; else each distinct word once, and None)
+        self.pending: list[tuple[np.ndarray, np.ndarray | None]] = []
         # each mapped image's location, as the map's image_location list but an array: converting
         # that list every frame would cost more than the query
         self.locations = np.zeros(1024, np.int32)
         self.images = 0
 
-    def add(self, location: int, nearest: np.ndarray) -> None:
-        """The next mapped image: its location and each of its descriptors' two nearest shared words (rows x 2)."""
+    def add(self, location: int, nearest: np.ndarray, descriptors: np.ndarray | None = None) -> None:
+        """The next mapped image: its location, each of its descriptors' two nearest shared words (rows
+        x 2) and, with ``max_hamming``, the descriptors themselves (for their signatures)."""
+        if self.max_hamming is None:
+            entry = (fine_words(nearest, self.vocabulary_size), None)
+        else:
+            words, signed = self._signed_words(nearest, descriptors)
+            order = np.argsort(words, kind="stable")
+            entry = (words[order], signed[order])
         if self.images == self.locations.size:
             self.locations = np.concatenate([self.locations, np.zeros_like(self.locations)])
         self.locations[self.images] = location
         self.images += 1
-        self.pending.append(fine_words(nearest, self.vocabulary_size))
+        self.pending.append(entry)
+
+    def _signed_words(self, nearest: np.ndarray, descriptors: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Each row's fine word (not made distinct) and the signature of the descriptor it belongs to:
+        ``nearest`` holds one row per descriptor, or a block of rows per assignment (``query_words``)."""
+        nearest = np.asarray(nearest, dtype=np.int32).reshape(-1, 2)
+        if descriptors is None:
+            raise ValueError("image words with max_hamming need each image's descriptors for their signatures")
+        signed = signatures(descriptors)
+        if not len(signed) or len(nearest) % len(signed):
+            if not len(nearest):
+                return np.zeros(0, np.int32), np.zeros(0, np.uint64)
+            raise ValueError(f"{len(nearest)} word rows for {len(signed)} descriptors")
+        return nearest[:, 0] * self.vocabulary_size + nearest[:, 1], np.tile(signed, len(nearest) // len(signed))
 
     def admit(self, eligible: int) -> None:
         """Count the images up to ``eligible`` (the map's images old enough to be candidates)."""
@@ -190,14 +247,15 @@ class ImageWords:
             self._admit(take)
 
     def _admit(self, take: int) -> None:
-        words = self.pending[:take]
+        entries = self.pending[:take]
         del self.pending[:take]
-        sizes = np.array([w.size for w in words])
-        flat = np.concatenate(words)
+        sizes = np.array([w.size for w, _ in entries])
+        flat = np.concatenate([w for w, _ in entries])
         images = np.repeat(np.arange(self.counted, self.counted + take, dtype=np.int32), sizes)
         order = np.argsort(flat, kind="stable")  # images ascending within a word
-        words = flat[order]
-        self.runs.append(_run(self.counted, take, words, images[order], self.vocabulary_size))
+        words, images = flat[order], images[order]
+        signed = None if self.max_hamming is None else np.concatenate([s for _, s in entries])[order]
+        self.runs.append(_run(self.counted, take, words, images, self.vocabulary_size, signed))
         self.counted += take
         if words.size:
             top = int(words[-1]) + 1
@@ -205,25 +263,40 @@ class ImageWords:
                 grown = np.zeros(max(top, 2 * self.frequency.size), np.int32)
                 grown[: self.frequency.size] = self.frequency
                 self.frequency = grown
-            first = np.flatnonzero(np.concatenate([[True], words[1:] != words[:-1]]))
-            self.frequency[words[first]] += np.diff(np.append(first, words.size)).astype(np.int32)
+            # a word's frequency counts images: an image's repeated postings of a word (signatures) once
+            new = np.concatenate([[True], (words[1:] != words[:-1]) | (images[1:] != images[:-1])])
+            distinct = words[new]
+            first = np.flatnonzero(np.concatenate([[True], distinct[1:] != distinct[:-1]]))
+            self.frequency[distinct[first]] += np.diff(np.append(first, distinct.size)).astype(np.int32)
         while len(self.runs) >= 2 and 2 * self.runs[-1].count >= self.runs[-2].count and \
                 self.runs[-1].count + self.runs[-2].count <= RUN_IMAGES:
             newer = self.runs.pop()
             self.runs.append(_merged(self.runs.pop(), newer, self.vocabulary_size))
 
-    def scores(self, nearest: np.ndarray) -> np.ndarray:
-        """Each counted image's score: the IDF of the fine words it shares with the frame (stop words left out)."""
-        query = fine_words(nearest, self.vocabulary_size)
+    def scores(self, nearest: np.ndarray, descriptors: np.ndarray | None = None) -> np.ndarray:
+        """Each counted image's score: the IDF of the fine words it shares with the frame (stop words left
+        out). With ``max_hamming`` a word is shared where one of the image's descriptors on it has a
+        signature within that many bits of the frame's descriptor's; ``descriptors`` are the frame's,
+        whose rows ``nearest`` holds (a block of rows per assignment, as ``query_words`` gives)."""
+        signed = None
+        if self.max_hamming is None:
+            query = fine_words(nearest, self.vocabulary_size)
+        else:
+            query, signed = self._signed_words(nearest, descriptors)
         scores = np.zeros(self.counted, np.float64)
         if not self.counted or not query.size:
             return scores
         inside = query < self.frequency.size
-        query = query[inside]
-        df = self.frequency[query]
+        df = np.zeros(query.size, np.int32)
+        df[inside] = self.frequency[query[inside]]
         keep = (df > 0) & (df <= max(self.stop_minimum, self.stop_fraction * self.counted))
         query, df = query[keep], df[keep]
         idf = np.log((self.counted + 1.0) / df)
+        if signed is not None:
+            signed = signed[keep]
+            # each distinct word counts once per image, however many of the frame's descriptors fell on it
+            distinct, word_of = np.unique(query, return_inverse=True)
+            word_idf = np.log((self.counted + 1.0) / self.frequency[distinct])
         for run in self.runs:
             lo, hi = run.ranges(query)
             counts = hi - lo
@@ -233,18 +306,27 @@ class ImageWords:
             # the postings of every query word in one gather: positions lo .. hi - 1 of each
             starts = np.repeat(lo - np.cumsum(counts) + counts, counts)
             rows = np.arange(total) + starts
-            scores[run.first:run.first + run.count] += np.bincount(run.offsets[rows], np.repeat(idf, counts),
+            if signed is None:
+                scores[run.first:run.first + run.count] += np.bincount(run.offsets[rows], np.repeat(idf, counts),
+                                                                        minlength=run.count)
+                continue
+            asked = np.repeat(np.arange(query.size), counts)
+            close = np.bitwise_count(run.signatures[rows] ^ signed[asked]) <= self.max_hamming
+            pairs = np.unique(run.offsets[rows[close]].astype(np.int64) * distinct.size + word_of[asked[close]])
+            scores[run.first:run.first + run.count] += np.bincount(pairs // distinct.size,
+                                                                    word_idf[pairs % distinct.size],
                                                                     minlength=run.count)
         return scores
 
-    def best_images(self, nearest: np.ndarray, limit: int, island: int = 0) -> np.ndarray:
+    def best_images(self, nearest: np.ndarray, limit: int, island: int = 0,
+                    descriptors: np.ndarray | None = None) -> np.ndarray:
         """The best counted images that score above zero, best first (ties: the older image): enough
         of them to hold ``limit`` locations, where that many locations scored. An image scores the IDF
-        of the fine words it shares with the frame, or with ``island`` the sum of that over itself and
-        the ``island`` images either side."""
+        of the fine words it shares with the frame (``scores``), or with ``island`` the sum of that
+        over itself and the ``island`` images either side."""
         if limit <= 0 or not self.counted:
             return np.zeros(0, np.int64)
-        scores = self.scores(nearest)
+        scores = self.scores(nearest, descriptors)
         if island:  # consecutive views of a place each share some of its words
             scores = np.convolve(scores, np.ones(2 * island + 1))[island:island + scores.size]
         locations = self.locations[: self.counted]
@@ -262,13 +344,14 @@ class ImageWords:
         """The first ``limit`` distinct locations of ``images``, in their order."""
         return list(dict.fromkeys(self.locations[images].tolist()))[:limit]
 
-    def most_similar(self, nearest: np.ndarray, limit: int, island: int = 0) -> list[int]:
+    def most_similar(self, nearest: np.ndarray, limit: int, island: int = 0,
+                     descriptors: np.ndarray | None = None) -> list[int]:
         """Up to ``limit`` locations, most similar first, by the score of their best counted image
-        (ties: the older image; ``island`` as in ``best_images``); only locations with an image that
-        shares a word."""
-        return self.locations_of(self.best_images(nearest, limit, island), limit)
+        (ties: the older image; ``island`` and ``descriptors`` as in ``best_images``); only locations
+        with an image that shares a word."""
+        return self.locations_of(self.best_images(nearest, limit, island, descriptors), limit)
 
     @property
     def nbytes(self) -> int:
         return sum(r.nbytes for r in self.runs) + self.frequency.nbytes + self.locations.nbytes + \
-            sum(w.nbytes for w in self.pending)
+            sum(w.nbytes + (0 if s is None else s.nbytes) for w, s in self.pending)

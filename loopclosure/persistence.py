@@ -334,13 +334,17 @@ def _restore_words(det, stored: StoredMap) -> None:
     words (assigned again where a map has too few: one written without word proposals, or by a
     version that did not store them)."""
     nearest = 2 if det.image_words is not None else 1
+    # the descriptors are read only where the words must be assigned again or give the signatures
+    signed = det.image_words is not None and det.image_words.max_hamming is not None
     for segment in stored.segments:
         for local in range(segment.n):
             words = segment.words(local)
+            descriptors = segment.features(local).descriptors if signed or words is None or (
+                words.ndim == 1 and nearest > 1) else None
             if words is None or (words.ndim == 1 and nearest > 1):
-                words = det._word_source.shared_words(segment.features(local).descriptors, nearest=nearest)
+                words = det._word_source.shared_words(descriptors, nearest=nearest)
             location = det.map.image_location[segment.first + local]
             if det.words is not None:
                 det.words.add(location, words if words.ndim == 1 else words[:, 0])
             if det.image_words is not None:
-                det.image_words.add(location, words)
+                det.image_words.add(location, words, descriptors)

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from loopclosure import LoopDetector
+from loopclosure import LoopDetector, hookimpl, plugins
 from loopclosure.config import load_config
 from loopclosure.errors import ConfigError
-from loopclosure.image_words import ImageWords, fine_words, nearest_needed, query_words
+from loopclosure.image_words import ImageWords, fine_words, nearest_needed, query_words, signatures
 from loopclosure.persistence import load_map, save_map
 
 from test_detector import REVISITS, panorama_sequence, revisit_loops_with_an_uninformative_descriptor
@@ -52,6 +52,86 @@ def test_scores_are_the_idf_of_the_shared_fine_words_whatever_the_runs_merged(mo
         same = words[1:] == words[:-1]
         assert np.all(np.diff(run.offsets.astype(int))[same] > 0) and run.offsets.max(initial=0) < run.count
     assert any(run.starts is not None for run in iw.runs) == (table_images == 16)
+
+
+def brute_signed_scores(images, query, counted: int, max_hamming: int) -> np.ndarray:
+    """As brute_scores, with ``images`` and ``query`` (nearest words, descriptors) pairs: a fine word
+    counts where a descriptor of the image on it is within ``max_hamming`` bits of one of the query's."""
+    df = {}
+    for nearest, _ in images[:counted]:
+        for word in fine_words(nearest, V).tolist():
+            df[word] = df.get(word, 0) + 1
+    q_words = query[0][:, 0] * V + query[0][:, 1]
+    q_sigs = signatures(query[1])
+    out = []
+    for nearest, descriptors in images[:counted]:
+        words, sigs = nearest[:, 0] * V + nearest[:, 1], signatures(descriptors)
+        shared = {int(w) for w, s in zip(q_words, q_sigs)
+                  if any(int(s ^ t).bit_count() <= max_hamming for t in sigs[words == w])}
+        out.append(sum(np.log((counted + 1) / df[w]) for w in shared))
+    return np.array(out)
+
+
+def test_signatures_are_a_binary_descriptors_first_64_bits_and_a_float_ones_signs():
+    binary = np.arange(64, dtype=np.uint8).reshape(2, 32)
+    assert signatures(binary).tolist() == [int.from_bytes(bytes(range(8)), "little"),
+                                           int.from_bytes(bytes(range(32, 40)), "little")]
+    floats = np.zeros((1, 128), np.float32)
+    floats[0, [0, 9, 63, 64]] = 1.0  # the 65th component is beyond the signature
+    assert signatures(floats).tolist() == [int.from_bytes(np.packbits(floats[0, :64] > 0).tobytes(), "little")]
+    assert signatures(np.ones((1, 3), np.float32)).tolist() == [0b11100000]  # a short descriptor: zero-filled
+
+
+@pytest.mark.parametrize("table_images", [512, 16])
+def test_with_signatures_a_word_is_shared_only_through_close_descriptors(monkeypatch, table_images):
+    import loopclosure.image_words as image_words
+
+    monkeypatch.setattr(image_words, "TABLE_IMAGES", table_images)
+    monkeypatch.setattr(image_words, "MERGE_BLOCK", 7)
+    monkeypatch.setattr(image_words, "RUN_IMAGES", 40)
+    rng = np.random.default_rng(3)
+    images = []
+    for _ in range(120):
+        n = int(rng.integers(0, 40))
+        images.append((rng.integers(0, 8, (n, 2)), rng.integers(0, 256, (n, 32), dtype=np.uint8)))
+    source_words, source = images[70]
+    noisy = source[:20].copy()
+    noisy[:10, :8] ^= np.uint8(1)  # 8 bits off: within 12; the other ten stay exact
+    query = (np.vstack([source_words[:20], rng.integers(0, 8, (15, 2))]),
+             np.vstack([noisy, rng.integers(0, 256, (15, 32), dtype=np.uint8)]))
+    iw = ImageWords(V, stop_fraction=1.0, stop_minimum=0, max_hamming=12)
+    for k, (nearest, descriptors) in enumerate(images):
+        iw.add(k // 10, nearest, descriptors)
+        iw.admit(max(0, k - 5))
+        if k % 29 == 0:
+            assert np.allclose(iw.scores(*query), brute_signed_scores(images, query, iw.counted, 12))
+    iw.admit(120)
+    scores = iw.scores(*query)
+    assert np.allclose(scores, brute_signed_scores(images, query, 120, 12))
+    # random descriptors share no word through close signatures: only the source image scores
+    assert np.argmax(scores) == 70 and np.count_nonzero(scores) <= 3
+    unsigned = ImageWords(V, stop_fraction=1.0, stop_minimum=0)
+    for k, (nearest, _) in enumerate(images):
+        unsigned.add(k // 10, nearest)
+    unsigned.admit(120)
+    assert np.count_nonzero(unsigned.scores(query[0])) > 100  # 8 x 8 words: every image shares some
+    with pytest.raises(ValueError, match="descriptors"):
+        iw.scores(query[0])
+
+
+def test_a_look_alike_sharing_the_fine_words_scores_nothing_with_signatures():
+    rng = np.random.default_rng(4)
+    nearest = rng.integers(0, V, (50, 2))
+    place = rng.integers(0, 256, (50, 32), dtype=np.uint8)
+    look_alike = place.copy()
+    look_alike[:, :8] = rng.integers(0, 256, (50, 8), dtype=np.uint8)  # the same words, other corners
+    iw = ImageWords(V, max_hamming=12)
+    for k, descriptors in enumerate([look_alike, place] + [rng.integers(0, 256, (50, 32), dtype=np.uint8)] * 30):
+        iw.add(k, nearest if k < 2 else rng.integers(0, V, (50, 2)), descriptors)
+    iw.admit(32)
+    scores = iw.scores(nearest, place)
+    assert scores[1] > 0 and scores[0] == 0
+    assert iw.most_similar(query_words(nearest, 1), 1, descriptors=place) == [1]
 
 
 def test_words_in_more_than_the_stop_share_of_the_images_are_left_out():
@@ -150,6 +230,44 @@ def test_image_word_proposals_find_the_revisit_the_descriptor_does_not_propose(i
     assert by_images >= 0.8 * REVISITS and by_images >= 2 * alone, (alone, by_images)
 
 
+class BlindIndex:
+    """obindex-ivf whose search scores no image: only the image words can point at the revisit."""
+
+    @hookimpl
+    def register_indexes(self, register):
+        from loopclosure_plugins.indexes.binary_ivf import IVFBinaryIndex
+
+        class Blind(IVFBinaryIndex):
+            def search(self, descriptors, ratio):
+                return {}
+
+        register("blind", Blind)
+
+
+@pytest.fixture
+def blind_index():
+    plugin = BlindIndex()
+    plugins.register(plugin)
+    yield {"index.name": "blind"}
+    plugins.unregister(plugin)
+
+
+@pytest.mark.parametrize("max_hamming", ["null", "12"])
+def test_the_images_sharing_the_most_fine_words_are_verified_when_no_search_scores_them(blind_index, max_hamming):
+    unscored = revisit_loops_with_an_uninformative_descriptor(consistency="false", image_word_proposals=1,
+                                                              image_word_max_hamming=max_hamming, **blind_index)
+    verified = revisit_loops_with_an_uninformative_descriptor(consistency="false", image_word_proposals=1,
+                                                              image_word_max_hamming=max_hamming,
+                                                              verify_image_words=1, **blind_index)
+    assert unscored == 0 and verified >= 0.8 * REVISITS, (unscored, verified)
+
+
+def test_verifying_image_words_needs_their_proposals():
+    with pytest.raises(ConfigError, match="verify_image_words needs detector.image_word_proposals"):
+        LoopDetector(load_config(None, ["verify_image_words=1"]))
+    LoopDetector(load_config("large-scale", ["verify_image_words=1", "flat=true", "image_word_proposals=0"]))
+
+
 def test_image_word_proposals_need_an_index_with_shared_words():
     with pytest.raises(ConfigError, match="image_word_proposals.*'obindex'"):
         LoopDetector(load_config(None, ["index.name=obindex", "image_word_proposals=1", "word_proposals=0"]))
@@ -162,19 +280,22 @@ def config(*extra):
                                        *extra])
 
 
-def test_a_loaded_map_has_the_same_fine_words_and_proposals(tmp_path):
+@pytest.mark.parametrize("max_hamming", ["null", "12"])
+def test_a_loaded_map_has_the_same_fine_words_and_proposals(tmp_path, max_hamming):
     frames, _ = panorama_sequence(n_out=24)
-    det = LoopDetector(config())
+    det = LoopDetector(config(f"image_word_max_hamming={max_hamming}"))
     for img in frames[:20]:
         det.process(img)
     assert det.image_features.words(0).shape[1] == 2  # both nearest shared words are stored
     save_map(det, tmp_path / "m.lcmap")
     restored, _ = load_map(tmp_path / "m.lcmap")
+    assert restored.image_words.max_hamming == det.image_words.max_hamming
     for img in frames[20:]:
         assert restored.process(img).candidate_locations == det.process(img).candidate_locations
     assert restored.image_words.counted == det.image_words.counted > 0
-    query = det._word_source.shared_words(det.image_features[3].descriptors, nearest=2)
-    assert np.array_equal(restored.image_words.scores(query), det.image_words.scores(query))
+    descriptors = det.image_features[3].descriptors
+    query = det._word_source.shared_words(descriptors, nearest=2)
+    assert np.array_equal(restored.image_words.scores(query, descriptors), det.image_words.scores(query, descriptors))
 
 
 def test_a_map_saved_without_image_words_has_them_assigned_on_load(tmp_path):
@@ -186,13 +307,16 @@ def test_a_map_saved_without_image_words_has_them_assigned_on_load(tmp_path):
     save_map(det, tmp_path / "m.lcmap")
     restored, _ = load_map(tmp_path / "m.lcmap", config())
     restored.image_words.admit(20)
-    expected = ImageWords(restored.image_words.vocabulary_size)
+    expected = ImageWords(restored.image_words.vocabulary_size, max_hamming=restored.image_words.max_hamming)
     for image, location in enumerate(det.map.image_location):
-        expected.add(location, restored._word_source.shared_words(det.image_features[image].descriptors, nearest=2))
+        descriptors = det.image_features[image].descriptors
+        expected.add(location, restored._word_source.shared_words(descriptors, nearest=2), descriptors)
     expected.admit(20)
-    query = restored._word_source.shared_words(det.image_features[5].descriptors, nearest=2)  # a frame like image 5
-    assert np.array_equal(restored.image_words.scores(query), expected.scores(query))
-    assert restored.image_words.scores(query)[5] == restored.image_words.scores(query).max() > 0
+    descriptors = det.image_features[5].descriptors  # a frame like image 5
+    query = restored._word_source.shared_words(descriptors, nearest=2)
+    scores = restored.image_words.scores(query, descriptors)
+    assert np.array_equal(scores, expected.scores(query, descriptors))
+    assert scores[5] == scores.max() > 0
 
 
 def test_chunks_with_one_word_and_with_two_per_descriptor_compact_into_a_map_that_loads(tmp_path):
@@ -220,7 +344,8 @@ def test_chunks_with_one_word_and_with_two_per_descriptor_compact_into_a_map_tha
     assert restored.image_words.images == det.image_words.images == 16
     restored.image_words.admit(16)
     det.image_words.admit(16)
-    query = det._word_source.shared_words(det.image_features[2].descriptors, nearest=2)
-    assert np.array_equal(restored.image_words.scores(query), det.image_words.scores(query))
+    descriptors = det.image_features[2].descriptors
+    query = det._word_source.shared_words(descriptors, nearest=2)
+    assert np.array_equal(restored.image_words.scores(query, descriptors), det.image_words.scores(query, descriptors))
     for img in frames[16:]:
         assert restored.process(img).candidate_locations == det.process(img).candidate_locations
