@@ -20,7 +20,7 @@ About 2 bytes per (image, distinct fine word) are kept: some 2 KB per image of 1
 With ``max_hamming`` each posting also keeps a 64-bit *signature* of its descriptor (``signatures``:
 the first 64 bits of a binary descriptor, the signs of a float one's first 64 components), and a
 shared fine word counts only where the frame's descriptor's signature is within ``max_hamming``
-bits of the mapped one's: Hamming embedding (Jegou, Douze and Schmid, ECCV 2008). A fine word
+bits of the mapped one's: Hamming embedding (Jégou, Douze and Schmid, ECCV 2008). A fine word
 says only that two descriptors fell between the same two centroids, which the descriptors of any
 look-alike facade do as well; the same physical corner seen again also keeps most of its bits.
 On seed 0's 21,815-frame drive, of the 124 loop queries that the flat search found and the
@@ -96,12 +96,13 @@ def _offset_type(count: int):
 
 
 def _run(first: int, count: int, words: np.ndarray, images: np.ndarray, vocabulary: int,
-         signatures: np.ndarray | None = None) -> _Run:
-    """A run of postings sorted by word then image (``images`` absolute), stored as compactly as it allows."""
+         signed: np.ndarray | None = None) -> _Run:
+    """A run of postings sorted by word then image (``images`` absolute; ``signed``: their signatures),
+    stored as compactly as it allows."""
     offsets = (images - first).astype(_offset_type(count))
     if count < TABLE_IMAGES:
-        return _Run(first, count, offsets, words.astype(np.int32), signatures=signatures)
-    return _Run(first, count, offsets, None, _table(words, vocabulary), signatures)
+        return _Run(first, count, offsets, words.astype(np.int32), signatures=signed)
+    return _Run(first, count, offsets, None, _table(words, vocabulary), signed)
 
 
 def _merged(older: _Run, newer: _Run, vocabulary: int) -> _Run:
@@ -113,8 +114,7 @@ def _merged(older: _Run, newer: _Run, vocabulary: int) -> _Run:
     map does not hold a copy of both runs' words."""
     count = older.count + newer.count
     kind = _offset_type(count)
-    signed = older.signatures is not None
-    signatures = np.empty(older.offsets.size + newer.offsets.size, np.uint64) if signed else None
+    signed = np.empty(older.offsets.size + newer.offsets.size, np.uint64) if older.signatures is not None else None
     if count < TABLE_IMAGES:  # small runs: placed by their words (a table would cost more than them)
         at = np.searchsorted(older.words, newer.words, "right") + np.arange(newer.words.size)
         words = np.empty(older.words.size + newer.words.size, np.int32)
@@ -123,9 +123,9 @@ def _merged(older: _Run, newer: _Run, vocabulary: int) -> _Run:
         old[at] = False
         words[at], offsets[at] = newer.words, newer.offsets.astype(kind) + (newer.first - older.first)
         words[old], offsets[old] = older.words, older.offsets
-        if signed:
-            signatures[at], signatures[old] = newer.signatures, older.signatures
-        return _Run(older.first, count, offsets, words, signatures=signatures)
+        if signed is not None:
+            signed[at], signed[old] = newer.signatures, older.signatures
+        return _Run(older.first, count, offsets, words, signatures=signed)
     older_starts = older.starts if older.starts is not None else _table(older.words, vocabulary)
     newer_starts = newer.starts if newer.starts is not None else _table(newer.words, vocabulary)
     offsets = np.empty(older.offsets.size + newer.offsets.size, kind)
@@ -138,9 +138,9 @@ def _merged(older: _Run, newer: _Run, vocabulary: int) -> _Run:
             at = np.repeat(before[lo:hi], np.diff(own[lo:hi + 1]))
             at += np.arange(own[lo], own[hi], dtype=np.int32)
             offsets[at] = moved[own[lo]:own[hi]]
-            if signed:
-                signatures[at] = run.signatures[own[lo]:own[hi]]
-    return _Run(older.first, count, offsets, None, older_starts + newer_starts, signatures)
+            if signed is not None:
+                signed[at] = run.signatures[own[lo]:own[hi]]
+    return _Run(older.first, count, offsets, None, older_starts + newer_starts, signed)
 
 
 def fine_words(nearest: np.ndarray, vocabulary_size: int) -> np.ndarray:

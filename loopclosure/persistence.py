@@ -339,9 +339,9 @@ def _restore_words(det, stored: StoredMap) -> None:
     for segment in stored.segments:
         for local in range(segment.n):
             words = segment.words(local)
-            descriptors = segment.features(local).descriptors if signed or words is None or (
-                words.ndim == 1 and nearest > 1) else None
-            if words is None or (words.ndim == 1 and nearest > 1):
+            reassign = words is None or (words.ndim == 1 and nearest > 1)
+            descriptors = segment.features(local).descriptors if signed or reassign else None
+            if reassign:
                 words = det._word_source.shared_words(descriptors, nearest=nearest)
             location = det.map.image_location[segment.first + local]
             if det.words is not None:
