@@ -18,7 +18,7 @@ image word proposals of the preset) and in the first five.
 The sets: loop queries the flat search found and the hierarchy missed; every query the hierarchy
 missed; and ``--sample`` queries the hierarchy found (seeded), to see that signatures do not rank
 its own finds lower. A query is found when its loop lies within ``MARGIN`` images of a true match.
-No time is measured (about 2 minutes per value on this machine).
+No time is measured (about a minute for two values on this machine, the map load included).
 """
 
 from __future__ import annotations
