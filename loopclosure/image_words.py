@@ -234,9 +234,9 @@ class ImageWords:
         if descriptors is None:
             raise ValueError("image words with max_hamming need each image's descriptors for their signatures")
         signed = signatures(descriptors)
+        if not len(nearest):
+            return np.zeros(0, np.int32), np.zeros(0, np.uint64)
         if not len(signed) or len(nearest) % len(signed):
-            if not len(nearest):
-                return np.zeros(0, np.int32), np.zeros(0, np.uint64)
             raise ValueError(f"{len(nearest)} word rows for {len(signed)} descriptors")
         return nearest[:, 0] * self.vocabulary_size + nearest[:, 1], np.tile(signed, len(nearest) // len(signed))
 
@@ -295,8 +295,8 @@ class ImageWords:
         if signed is not None:
             signed = signed[keep]
             # each distinct word counts once per image, however many of the frame's descriptors fell on it
-            distinct, word_of = np.unique(query, return_inverse=True)
-            word_idf = np.log((self.counted + 1.0) / self.frequency[distinct])
+            distinct, first, word_of = np.unique(query, return_index=True, return_inverse=True)
+            word_idf = idf[first]
         for run in self.runs:
             lo, hi = run.ranges(query)
             counts = hi - lo
