@@ -82,6 +82,11 @@ class DetectorConfig(_Section):
         "descriptors' 64-bit signatures (a binary descriptor's first 64 bits, a float one's signs) differ in at "
         "most this many bits (Hamming embedding): look-alike places share fine words, the same corners share "
         "their bits as well; 8 bytes more per mapped descriptor; None: every shared fine word counts")
+    image_search: Literal["index", "image_words"] = Field(
+        "index", description="how the proposed locations' images are scored for the filter: index: each "
+        "location's index of local features searched with the frame's descriptors (HTMap); image_words: the "
+        "fine-word scores the image word proposals already computed for every image (no second search; needs "
+        "image_word_proposals)")
     follow_belief: int = Field(
         0, ge=0, description="also search the locations of the filter's most probable image and this many images "
         "after it, so a revisit being tracked survives a weak proposal; 0: HTMap")

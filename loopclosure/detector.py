@@ -20,7 +20,7 @@ from .feature_store import FeatureStore
 from .io import to_gray, to_uint8
 from .image_graph import GRAPH_METRICS
 from .image_words import ImageWords, nearest_needed, query_words
-from .locations import LocationMap
+from .locations import LocationMap, UnindexedImages
 from .recent import RECENT_SECONDS, RecentWindow
 from .types import (Features, Frame, FrameResult, GlobalDescriptor, LocalFeatures, LocalIndex, LoopClosure, Matcher,
                     RestorableIndex, ShrinkableIndex, WordIndex)
@@ -176,6 +176,9 @@ class LoopDetector:
         if c.detector.verify_image_words and not c.detector.image_word_proposals and not c.detector.flat:
             raise ConfigError("detector.verify_image_words needs detector.image_word_proposals: the images it "
                               "verifies are the ones those proposals rank")
+        if c.detector.image_search == "image_words" and not c.detector.image_word_proposals and not c.detector.flat:
+            raise ConfigError("detector.image_search=image_words needs detector.image_word_proposals: the scores it "
+                              "takes are the ones those proposals compute")
         if self.word_proposals or self.image_words is not None:
             self._word_source = probe  # empty: it only assigns descriptors to the shared words
         if self.word_proposals:
@@ -187,7 +190,13 @@ class LoopDetector:
         self.recent_window = resolve_recent_window(self.params.recent_window, fps, sequence_length)
         # in seconds where the frames have timestamps (recent.py)
         self.recent = RecentWindow(self.recent_window, self.params.recent_window is not None, fps, sequence_length)
-        self.map = LocationMap(self.descriptor.metric, self._new_index, self.params.location_update,
+        # with image_search=image_words the image words score the proposed locations' images: their
+        # locations keep no index of local features (about 25 KB an image at 1,000 ORB features)
+        self.indexes_images = c.detector.image_search == "index" or self.image_words is None
+        if not self.indexes_images:
+            self._restorable = self._shrinkable = False
+        self.map = LocationMap(self.descriptor.metric, self._new_index if self.indexes_images else UnindexedImages,
+                               self.params.location_update,
                                self.params.location_distance, _nearest_image_search(self.params, self.descriptor))
         self.filter = BayesFilter(sigma=self.params.filter_sigma)
         p = self.params
@@ -354,12 +363,15 @@ class LoopDetector:
             # the assignment the search of the proposed locations then reuses (one per frame)
             frame_words = nearest_words = query = None
             word_images: list[int] = []  # the images that share the most fine words, to verify as well
+            word_scores = None  # every old-enough image's fine-word score (image word proposals)
             if self.image_words is not None:
                 assignments = p.image_word_assignments
                 nearest_words = self._word_source.shared_words(feats.descriptors, nearest=nearest_needed(assignments))
                 query = query_words(nearest_words, assignments)
                 nearest_words = np.ascontiguousarray(nearest_words[:, :2])
                 frame_words = nearest_words[:, 0]
+                self.image_words.admit(eligible)
+                word_scores = self.image_words.scores(query, feats.descriptors)
             elif self.words is not None:
                 frame_words = self._word_source.shared_words(feats.descriptors)
             if p.flat:
@@ -377,15 +389,17 @@ class LoopDetector:
                     self.words.admit(eligible)
                     extra |= set(self.words.most_similar(frame_words, self.word_proposals))
                 if self.image_words is not None:  # places whose images share the frame's fine words
-                    self.image_words.admit(eligible)
                     best = self.image_words.best_images(query, p.image_word_proposals, p.image_word_island,
-                                                        feats.descriptors)
+                                                        scores=word_scores)
                     extra |= set(self.image_words.locations_of(best, p.image_word_proposals))
                     word_images = best[: p.verify_image_words].tolist()
                 if extra:
                     proposals = sorted(set(proposals) | extra)
         with _timed(timings, "search"):
-            scores = self._search(proposals, feats, eligible)
+            if self.indexes_images:
+                scores = self._search(proposals, feats, eligible)
+            else:
+                scores = self._word_scores(proposals, word_scores)
         with _timed(timings, "filter"):
             self.filter.predict()
             if len(self.filter):
@@ -520,6 +534,16 @@ class LoopDetector:
                     scores[image] = s
         return scores
 
+    def _word_scores(self, proposals: list[int], word_scores: np.ndarray) -> dict[int, float]:
+        """The fine-word scores of the proposed locations' old-enough images (those that share a word)."""
+        scores: dict[int, float] = {}
+        for loc_id in proposals:
+            images = np.asarray(self.map.locations[loc_id].images)
+            images = images[images < word_scores.size]
+            hit = images[word_scores[images] > 0]
+            scores.update(zip(hit.tolist(), word_scores[hit].tolist()))
+        return scores
+
     def _update_map(self, g: np.ndarray, feats: Features, frame: Frame,
                     loop_image: int | None, words: np.ndarray | None = None,
                     nearest_words: np.ndarray | None = None) -> tuple[int, bool]:
@@ -548,7 +572,7 @@ class LoopDetector:
         if loop_image is not None and not p.flat:
             m.link(target, m.image_location[loop_image])  # also when the loop's location was full
         image = len(self.frame_ids)
-        m.add_image(target, image, g, feats.descriptors)
+        m.add_image(target, image, g, feats.descriptors if self.indexes_images else None)
         index = m.locations[target].index
         self.frame_ids.append(frame.index)
         self.recent.add(frame.timestamp)

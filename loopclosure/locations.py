@@ -17,6 +17,25 @@ NearestImageSearch = Literal["exact", "hnsw"]
 GRAPH_NEIGHBOURS = 64
 
 
+class UnindexedImages:
+    """A location's stand-in for an index of its images' local features where none is searched
+    (``detector.image_search = image_words`` scores them by their fine words): it keeps nothing."""
+
+    descriptor_kinds = ("binary", "float")
+
+    def __init__(self) -> None:
+        self._images = 0
+
+    def add(self, image: int, descriptors: np.ndarray | None) -> None:
+        self._images += 1
+
+    def search(self, descriptors: np.ndarray, ratio: float) -> dict[int, float]:
+        return {}
+
+    def __len__(self) -> int:
+        return self._images
+
+
 class ImageDescriptors:
     """Every mapped image's global descriptor and location, in growing arrays, for nearest-image distances.
 

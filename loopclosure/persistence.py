@@ -268,9 +268,13 @@ def _restore(det, stored: StoredMap) -> None:
         for loc_id in np.unique(where).tolist():  # each location's images of this segment, in order
             locals_ = np.flatnonzero(where == loc_id).tolist()
             images = [segment.first + k for k in locals_]
-            feats = [segment.features(k) for k in locals_]
             index = m.locations[loc_id].index
             m.locations[loc_id].images += images
+            if not det.indexes_images:  # nothing to rebuild: the stored features are not read
+                for image in images:
+                    index.add(image, None)
+                continue
+            feats = [segment.features(k) for k in locals_]
             states = [segment.index_state(k) for k in locals_] if restorable else []
             if states and all(st is not None for st in states):
                 # the words each image made then: no search, and the same index as the run's

@@ -6,6 +6,8 @@ import pytest
 from loopclosure import LoopDetector, hookimpl, plugins
 from loopclosure.config import load_config
 from loopclosure.errors import ConfigError
+from loopclosure.io import to_gray
+from loopclosure.locations import UnindexedImages
 from loopclosure.image_words import ImageWords, fine_words, nearest_needed, query_words, signatures
 from loopclosure.persistence import load_map, save_map
 
@@ -260,6 +262,64 @@ def test_the_images_sharing_the_most_fine_words_are_verified_when_no_search_scor
                                                               image_word_max_hamming=max_hamming,
                                                               verify_image_words=1, **blind_index)
     assert unscored == 0 and verified >= 0.8 * REVISITS, (unscored, verified)
+
+
+@pytest.mark.parametrize("max_hamming", ["null", "12"])
+def test_images_scored_by_their_fine_words_find_the_revisit_without_an_index_per_location(max_hamming):
+    by_index = revisit_loops_with_an_uninformative_descriptor(consistency="false", image_word_proposals=1,
+                                                              image_word_max_hamming=max_hamming)
+    by_words = revisit_loops_with_an_uninformative_descriptor(consistency="false", image_word_proposals=1,
+                                                              image_word_max_hamming=max_hamming,
+                                                              image_search="image_words")
+    assert by_words >= 0.8 * REVISITS and by_words >= by_index - 2, (by_index, by_words)
+
+
+def test_the_filter_sees_the_fine_word_scores_of_the_proposed_locations_images():
+    frames, _ = panorama_sequence(n_out=24)
+    det = LoopDetector(config("image_search=image_words", "image_word_max_hamming=12"))
+    seen = []
+    update = det.filter.update
+    det.filter.update = lambda likelihood: (seen.append(likelihood.copy()), update(likelihood))[1]
+    for img in frames[:20]:
+        det.process(img)
+    assert all(isinstance(loc.index, UnindexedImages) for loc in det.map.locations)
+    frame = det.features.extract(to_gray(frames[20]))
+    result = det.process(frames[20])
+    words = det._word_source.shared_words(frame.descriptors, nearest=2)
+    expected = det.image_words.scores(words, frame.descriptors)
+    proposed = [i for loc in result.candidate_locations for i in det.map.locations[loc].images if i < expected.size]
+    scores = det._word_scores(result.candidate_locations, expected)
+    assert scores and set(scores) <= set(proposed)
+    assert all(scores[i] == expected[i] > 0 for i in scores)
+    assert all(expected[i] == 0 for i in proposed if i not in scores)
+    assert not np.all(seen[-1] == 1.0)  # the likelihood the filter took came from those scores
+
+
+def test_scoring_images_by_fine_words_needs_their_proposals():
+    with pytest.raises(ConfigError, match="image_search=image_words needs detector.image_word_proposals"):
+        LoopDetector(load_config(None, ["image_search=image_words"]))
+
+
+@pytest.mark.parametrize("search", ["index", "image_words"])
+def test_a_map_scored_by_fine_words_loads_and_continues_as_the_run_did(tmp_path, search):
+    """A map made without location indexes loads without reading its features for them, and goes
+    on as the uninterrupted run; loaded with another image_search, its indexes are rebuilt."""
+    frames, _ = panorama_sequence(n_out=24)
+    det = LoopDetector(config("image_search=image_words"))
+    for img in frames[:20]:
+        det.process(img)
+    save_map(det, tmp_path / "m.lcmap")
+    restored, _ = load_map(tmp_path / "m.lcmap", config(f"image_search={search}"))
+    if search == "image_words":
+        def outcome(r):
+            return r.candidate_locations, r.candidate, r.candidate_inliers, r.loop is not None
+
+        for img in frames[20:]:
+            assert outcome(restored.process(img)) == outcome(det.process(img))
+    else:
+        assert sum(len(loc.index) for loc in restored.map.locations) == 20
+        assert all(not isinstance(loc.index, UnindexedImages) for loc in restored.map.locations)
+        assert restored.process(frames[21]).candidate_locations
 
 
 def test_verifying_image_words_needs_their_proposals():
