@@ -293,10 +293,15 @@ class ImageWords:
         query, df = query[keep], df[keep]
         idf = np.log((self.counted + 1.0) / df)
         if signed is not None:
-            signed = signed[keep]
-            # each distinct word counts once per image, however many of the frame's descriptors fell on it
-            distinct, first, word_of = np.unique(query, return_index=True, return_inverse=True)
-            word_idf = idf[first]
+            # each distinct word counts once per image, however many of the frame's descriptors fell on it:
+            # the rows in word order, each with its word's number among the distinct ones
+            order = np.argsort(query, kind="stable")
+            query, idf, signed = query[order], idf[order], signed[keep][order]
+            fresh = np.concatenate([[True], query[1:] != query[:-1]])
+            word_of = np.cumsum(fresh) - 1
+            word_idf = idf[fresh]
+            distinct = int(word_of[-1]) + 1 if word_of.size else 0
+            shared = np.bincount(word_of)[word_of] > 1  # rows whose word another of the frame's descriptors has
         for run in self.runs:
             lo, hi = run.ranges(query)
             counts = hi - lo
@@ -311,11 +316,17 @@ class ImageWords:
                                                                         minlength=run.count)
                 continue
             asked = np.repeat(np.arange(query.size), counts)
-            close = np.bitwise_count(run.signatures[rows] ^ signed[asked]) <= self.max_hamming
-            pairs = np.unique(run.offsets[rows[close]].astype(np.int64) * distinct.size + word_of[asked[close]])
-            scores[run.first:run.first + run.count] += np.bincount(pairs // distinct.size,
-                                                                    word_idf[pairs % distinct.size],
-                                                                    minlength=run.count)
+            close = np.flatnonzero(np.bitwise_count(run.signatures[rows] ^ signed[asked]) <= self.max_hamming)
+            asked = asked[close]
+            images, words = run.offsets[rows[close]].astype(np.int64), word_of[asked]
+            # a word only one of the frame's descriptors has: its postings are sorted by image, so an
+            # image's several descriptors on it are neighbours; the others are made distinct by sorting
+            alone = ~shared[asked]
+            alone[1:] &= (images[1:] != images[:-1]) | (words[1:] != words[:-1])
+            pairs = np.unique(images[shared[asked]] * distinct + words[shared[asked]])
+            images = np.concatenate([images[alone], pairs // max(distinct, 1)])
+            words = np.concatenate([words[alone], pairs % max(distinct, 1)])
+            scores[run.first:run.first + run.count] += np.bincount(images, word_idf[words], minlength=run.count)
         return scores
 
     def best_images(self, nearest: np.ndarray, limit: int, island: int = 0,

@@ -360,7 +360,7 @@ def test_a_loaded_map_has_the_same_fine_words_and_proposals(tmp_path, max_hammin
 
 def test_a_map_saved_without_image_words_has_them_assigned_on_load(tmp_path):
     frames, _ = panorama_sequence(n_out=24)
-    det = LoopDetector(config("image_word_proposals=0"))
+    det = LoopDetector(config("image_word_proposals=0", "image_search=index"))
     for img in frames[:20]:
         det.process(img)
     assert det.image_features.words(0).ndim == 1
@@ -384,7 +384,7 @@ def test_chunks_with_one_word_and_with_two_per_descriptor_compact_into_a_map_tha
     width; the chunk they are merged into keeps none, and a load assigns them again."""
     frames, _ = panorama_sequence(n_out=24)
     path = tmp_path / "m.lcmap"
-    det = LoopDetector(config("image_word_proposals=0"))
+    det = LoopDetector(config("image_word_proposals=0", "image_search=index"))
     for img in frames[:4]:
         det.process(img)
         save_map(det, path)
@@ -394,7 +394,7 @@ def test_chunks_with_one_word_and_with_two_per_descriptor_compact_into_a_map_tha
         det.process(img)
         compacted |= save_map(det, path).compacted
     assert compacted
-    for extra in ([], ["image_word_proposals=0"]):  # the stored words read as one per descriptor, then as two
+    for extra in ([], ["image_word_proposals=0", "image_search=index"]):  # the stored words read as one per descriptor, then as two
         restored, _ = load_map(path, config(*extra))
         restored.words.admit(16)
         det.words.admit(16)

@@ -56,6 +56,7 @@ def sequence():
 
 def word_config(*extra):
     return load_config("large-scale", ["recent_window=8", "t_inliers=30", "word_proposals=2", "image_word_proposals=0",
+                                       "image_search=index",
                                        *extra])
 
 

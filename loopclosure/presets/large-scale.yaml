@@ -20,6 +20,15 @@ detector:
   # 93 / 283 with two proposals by bags of words, the same false loops; docs/scale.md)
   image_word_proposals: 2
   word_proposals: 0
+  # a shared fine word counts only where the two descriptors' first 64 bits differ in at most 12
+  # (Hamming embedding: look-alike facades fall between the same centroids, the same corner keeps
+  # its bits), and each of the frame's descriptors also looks its pair of words up reversed
+  image_word_max_hamming: 12
+  image_word_assignments: 2
+  # the proposed locations' images are scored for the filter by those fine words, not searched
+  # again in an index per location: the search and the indexes' memory go (about 9 ms a frame
+  # and 540 MB at 21,815 images), at the recall of the searched indexes (docs/scale.md)
+  image_search: image_words
   # and those holding the filter's peak image and the five after it: a revisit being tracked
   # goes on where the global descriptor alone would not propose it
   follow_belief: 5
