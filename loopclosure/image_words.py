@@ -301,7 +301,7 @@ class ImageWords:
             word_of = np.cumsum(fresh) - 1
             word_idf = idf[fresh]
             distinct = int(word_of[-1]) + 1 if word_of.size else 0
-            shared = np.bincount(word_of)[word_of] > 1  # rows whose word another of the frame's descriptors has
+            repeated = np.bincount(word_of)[word_of] > 1  # rows whose word another of the frame's descriptors has
         for run in self.runs:
             lo, hi = run.ranges(query)
             counts = hi - lo
@@ -321,9 +321,9 @@ class ImageWords:
             images, words = run.offsets[rows[close]].astype(np.int64), word_of[asked]
             # a word only one of the frame's descriptors has: its postings are sorted by image, so an
             # image's several descriptors on it are neighbours; the others are made distinct by sorting
-            alone = ~shared[asked]
+            alone = ~repeated[asked]
             alone[1:] &= (images[1:] != images[:-1]) | (words[1:] != words[:-1])
-            pairs = np.unique(images[shared[asked]] * distinct + words[shared[asked]])
+            pairs = np.unique(images[repeated[asked]] * distinct + words[repeated[asked]])
             images = np.concatenate([images[alone], pairs // max(distinct, 1)])
             words = np.concatenate([words[alone], pairs % max(distinct, 1)])
             scores[run.first:run.first + run.count] += np.bincount(images, word_idf[words], minlength=run.count)

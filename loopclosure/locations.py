@@ -247,8 +247,9 @@ class LocationMap:
         self._descriptors = row.copy() if self._descriptors is None else np.vstack([self._descriptors, row])
         return loc.id
 
-    def add_image(self, location: int, image: int, g: np.ndarray, descriptors: np.ndarray) -> None:
-        """Put an image into a location: index its local descriptors and update the location descriptor."""
+    def add_image(self, location: int, image: int, g: np.ndarray, descriptors: np.ndarray | None) -> None:
+        """Put an image into a location: index its local descriptors (None where the locations keep no
+        index of them) and update the location descriptor."""
         loc = self.locations[location]
         if image != len(self.image_location):
             raise ValueError(f"images must be added in order: expected {len(self.image_location)}, got {image}")
