@@ -28,6 +28,9 @@ hierarchy missed, the two best locations by fine words held a true match for 9; 
 within 12 of 64 bits for 43, and for 398 of 400 queries the hierarchy found, against 395
 (docs/scale.md). It costs 8 bytes per posting, and every descriptor is a posting (an image's
 descriptors that share a fine word each keep their signature).
+
+With ``detector.image_search = image_words`` the same scores also rank the images of the proposed
+locations for the filter, in place of a search of each location's index of local features.
 """
 
 from __future__ import annotations

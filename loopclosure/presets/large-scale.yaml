@@ -39,6 +39,7 @@ detector:
 index:
   name: obindex-ivf
   options:
-    # four of the 1024 word lists probed per descriptor instead of eight: half the search, and
-    # recall within 0.005 of eight's on a 5,000-frame drive
+    # where the locations' indexes are searched (--set image_search=index): four of the 1024 word
+    # lists probed per descriptor instead of eight, half the search, and recall within 0.005 of
+    # eight's on a 5,000-frame drive
     nprobe: 4
