@@ -389,8 +389,7 @@ class LoopDetector:
                     self.words.admit(eligible)
                     extra |= set(self.words.most_similar(frame_words, self.word_proposals))
                 if self.image_words is not None:  # places whose images share the frame's fine words
-                    best = self.image_words.best_images(query, p.image_word_proposals, p.image_word_island,
-                                                        scores=word_scores)
+                    best = self.image_words.best_scored(word_scores, p.image_word_proposals, p.image_word_island)
                     extra |= set(self.image_words.locations_of(best, p.image_word_proposals))
                     word_images = best[: p.verify_image_words].tolist()
                 if extra:

@@ -333,15 +333,19 @@ class ImageWords:
         return scores
 
     def best_images(self, nearest: np.ndarray, limit: int, island: int = 0,
-                    descriptors: np.ndarray | None = None, scores: np.ndarray | None = None) -> np.ndarray:
+                    descriptors: np.ndarray | None = None) -> np.ndarray:
         """The best counted images that score above zero, best first (ties: the older image): enough
         of them to hold ``limit`` locations, where that many locations scored. An image scores the IDF
         of the fine words it shares with the frame (``scores``), or with ``island`` the sum of that
-        over itself and the ``island`` images either side; ``scores``: those ``scores`` already gave."""
+        over itself and the ``island`` images either side."""
         if limit <= 0 or not self.counted:
             return np.zeros(0, np.int64)
-        if scores is None:
-            scores = self.scores(nearest, descriptors)
+        return self.best_scored(self.scores(nearest, descriptors), limit, island)
+
+    def best_scored(self, scores: np.ndarray, limit: int, island: int = 0) -> np.ndarray:
+        """``best_images`` from the frame's ``scores`` (one per counted image) already computed."""
+        if limit <= 0 or not self.counted:
+            return np.zeros(0, np.int64)
         if island:  # consecutive views of a place each share some of its words
             scores = np.convolve(scores, np.ones(2 * island + 1))[island:island + scores.size]
         locations = self.locations[: self.counted]
