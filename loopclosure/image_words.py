@@ -94,6 +94,19 @@ def _table(words: np.ndarray, vocabulary: int) -> np.ndarray:
     return starts
 
 
+def _stable_order(words: np.ndarray) -> np.ndarray:
+    """``np.argsort(words, kind="stable")`` for non-negative words, by one sort of each word with its
+    position in the low bits: unique keys, so any sort is stable, and numpy's vectorised sort of
+    int64 keys takes a third of the time of a stable argsort (a loaded map admits 8,192 images,
+    some eight million words, at a time)."""
+    bits = max(1, int(words.size - 1).bit_length())
+    if not words.size or int(words.max()) >= 1 << (63 - bits):
+        return np.argsort(words, kind="stable")
+    keys = (words.astype(np.int64) << bits) | np.arange(words.size, dtype=np.int64)
+    keys.sort()
+    return keys & ((1 << bits) - 1)
+
+
 def _offset_type(count: int):
     return np.uint16 if count <= 1 << 16 else np.int32
 
@@ -207,8 +220,8 @@ class ImageWords:
         self.runs: list[_Run] = []
         self.frequency = np.zeros(0, np.int32)  # counted images holding each fine word (grown on demand)
         self.counted = 0  # images [0, counted) are in the runs
-        # fine words of the images after them, ascending (with max_hamming: every descriptor's, and
-        # their signatures in the same order; else each distinct word once, and None)
+        # fine words of the images after them: each distinct word once, ascending, and None; with
+        # max_hamming every descriptor's word in the descriptors' order, and their signatures
         self.pending: list[tuple[np.ndarray, np.ndarray | None]] = []
         # each mapped image's location, as the map's image_location list but an array: converting
         # that list every frame would cost more than the query
@@ -220,10 +233,8 @@ class ImageWords:
         x 2) and, with ``max_hamming``, the descriptors themselves (for their signatures)."""
         if self.max_hamming is None:
             entry = (fine_words(nearest, self.vocabulary_size), None)
-        else:
-            words, signed = self._signed_words(nearest, descriptors)
-            order = np.argsort(words, kind="stable")
-            entry = (words[order], signed[order])
+        else:  # left in the descriptors' order: admitting sorts them all at once
+            entry = self._signed_words(nearest, descriptors)
         if self.images == self.locations.size:
             self.locations = np.concatenate([self.locations, np.zeros_like(self.locations)])
         self.locations[self.images] = location
@@ -255,7 +266,7 @@ class ImageWords:
         sizes = np.array([w.size for w, _ in entries])
         flat = np.concatenate([w for w, _ in entries])
         images = np.repeat(np.arange(self.counted, self.counted + take, dtype=np.int32), sizes)
-        order = np.argsort(flat, kind="stable")  # images ascending within a word
+        order = _stable_order(flat)  # images ascending within a word
         words, images = flat[order], images[order]
         signed = None if self.max_hamming is None else np.concatenate([s for _, s in entries])[order]
         self.runs.append(_run(self.counted, take, words, images, self.vocabulary_size, signed))

@@ -409,3 +409,17 @@ def test_chunks_with_one_word_and_with_two_per_descriptor_compact_into_a_map_tha
     assert np.array_equal(restored.image_words.scores(query, descriptors), det.image_words.scores(query, descriptors))
     for img in frames[16:]:
         assert restored.process(img).candidate_locations == det.process(img).candidate_locations
+
+
+def test_admitting_orders_postings_as_a_stable_sort_of_their_words():
+    """The packed-key sort that admits images is a stable argsort, also where words need the high bits."""
+    from loopclosure.image_words import _stable_order
+
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 2, 1000, 50_000):
+        words = rng.integers(0, 300, n).astype(np.int32)
+        np.testing.assert_array_equal(_stable_order(words), np.argsort(words, kind="stable"))
+    wide = np.array([2**31 - 1, 7, 7, 2**31 - 1, 0], np.int64)  # the largest int32 words still pack
+    np.testing.assert_array_equal(_stable_order(wide), np.argsort(wide, kind="stable"))
+    large = np.array([2**62, 7, 7, 2**62, 0], np.int64)  # too wide for the packed keys: argsort
+    np.testing.assert_array_equal(_stable_order(large), np.argsort(large, kind="stable"))
