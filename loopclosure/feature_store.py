@@ -59,6 +59,11 @@ class Segment:
         return Features(np.asarray(a[POINTS][part]), np.asarray(a[DESCRIPTORS][part]),
                         np.asarray(a[SCORES][part]) if SCORES in a else None, (w, h) if w > 0 else None)
 
+    def descriptors(self, local: int) -> np.ndarray:
+        """One image's descriptors alone (a load that needs no keypoints reads only these rows)."""
+        a = self.arrays
+        return np.asarray(a[DESCRIPTORS][int(a[OFFSETS][local]):int(a[OFFSETS][local + 1])])
+
     def words(self, local: int) -> np.ndarray | None:
         a = self.arrays
         if WORDS not in a:

@@ -344,7 +344,7 @@ def _restore_words(det, stored: StoredMap) -> None:
         for local in range(segment.n):
             words = segment.words(local)
             reassign = words is None or (words.ndim == 1 and nearest > 1)
-            descriptors = segment.features(local).descriptors if signed or reassign else None
+            descriptors = segment.descriptors(local) if signed or reassign else None
             if reassign:
                 words = det._word_source.shared_words(descriptors, nearest=nearest)
             location = det.map.image_location[segment.first + local]
