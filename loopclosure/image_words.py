@@ -47,6 +47,12 @@ import numpy as np
 # and nearly as often on the other (96.2 % to 95.7 %) in 40 % of the time (docs/scale.md).
 STOP_FRACTION = 0.02
 STOP_MINIMUM = 20
+# and a word held by more than this many counted images is always one: a query then gathers at most
+# that many postings per word however large the map grows, where a share lets a word's postings
+# grow with it. Above 25,000 images it makes the share smaller (1 % at 50,000, where a query of
+# seed 0's drive took 3.1 ms instead of 5.8 and ranked the same two best locations for 89 % of 200
+# frames; docs/scale.md); below that it leaves the share as it was.
+STOP_MAXIMUM = 500
 # a run of this many images or more keeps a table of where each word's postings start instead of
 # a word per posting: a query's words are then found by indexing, not by binary search, and the
 # run holds 2 bytes per posting (an image's offset in the run) instead of 8, plus 4 MB for the table
@@ -209,14 +215,15 @@ class ImageWords:
     """Fine words of every mapped image, and the images (and their locations) most like a frame."""
 
     def __init__(self, vocabulary_size: int, stop_fraction: float = STOP_FRACTION,
-                 stop_minimum: int = STOP_MINIMUM, max_hamming: int | None = None) -> None:
+                 stop_minimum: int = STOP_MINIMUM, max_hamming: int | None = None,
+                 stop_maximum: int | None = STOP_MAXIMUM) -> None:
         if not 1 <= vocabulary_size <= 46340:  # vocabulary_size ** 2 fine words fit in int32
             raise ValueError(f"vocabulary_size must be in [1, 46340], got {vocabulary_size}")
         if max_hamming is not None and not 0 <= max_hamming <= 64:
             raise ValueError(f"max_hamming must be in [0, 64] bits of a signature, got {max_hamming}")
         self.vocabulary_size = vocabulary_size
         self.max_hamming = max_hamming  # None: every shared fine word counts, and no signature is kept
-        self.stop_fraction, self.stop_minimum = stop_fraction, stop_minimum
+        self.stop_fraction, self.stop_minimum, self.stop_maximum = stop_fraction, stop_minimum, stop_maximum
         self.runs: list[_Run] = []
         self.frequency = np.zeros(0, np.int32)  # counted images holding each fine word (grown on demand)
         self.counted = 0  # images [0, counted) are in the runs
@@ -303,7 +310,7 @@ class ImageWords:
         inside = query < self.frequency.size
         df = np.zeros(query.size, np.int32)
         df[inside] = self.frequency[query[inside]]
-        keep = (df > 0) & (df <= max(self.stop_minimum, self.stop_fraction * self.counted))
+        keep = (df > 0) & (df <= self.stop_images())
         query, df = query[keep], df[keep]
         idf = np.log((self.counted + 1.0) / df)
         if signed is not None:
@@ -342,6 +349,13 @@ class ImageWords:
             words = np.concatenate([words[alone], pairs % max(distinct, 1)])
             scores[run.first:run.first + run.count] += np.bincount(images, word_idf[words], minlength=run.count)
         return scores
+
+    def stop_images(self) -> float:
+        """The most counted images a word may be held by and still count in a query."""
+        share = self.stop_fraction * self.counted
+        if self.stop_maximum is not None:
+            share = min(share, self.stop_maximum)
+        return max(self.stop_minimum, share)
 
     def best_images(self, nearest: np.ndarray, limit: int, island: int = 0,
                     descriptors: np.ndarray | None = None) -> np.ndarray:

@@ -148,6 +148,19 @@ def test_words_in_more_than_the_stop_share_of_the_images_are_left_out():
     assert iw.most_similar(images[7], 1) == [7]
 
 
+def test_words_in_more_than_the_stop_count_of_images_are_left_out_whatever_the_share():
+    rng = np.random.default_rng(4)
+    common = rng.integers(0, V, (5, 2))  # in every image
+    images = [np.vstack([common, rng.integers(0, V, (30, 2))]) for _ in range(100)]
+    iw = ImageWords(V, stop_fraction=1.0, stop_minimum=5, stop_maximum=30)
+    for k, nearest in enumerate(images):
+        iw.add(k, nearest)
+    iw.admit(100)
+    assert iw.stop_images() == 30
+    assert np.allclose(iw.scores(images[7]), brute_scores(images, images[7], 100, stop=0.3))
+    assert np.allclose(ImageWords(V, stop_fraction=1.0, stop_minimum=0, stop_maximum=None).stop_images(), 0)
+
+
 def test_the_location_of_the_image_sharing_the_most_fine_words_ranks_first():
     rng = np.random.default_rng(1)
     images = [rng.integers(0, V, (40, 2)) for _ in range(60)]
