@@ -158,7 +158,12 @@ def test_words_in_more_than_the_stop_count_of_images_are_left_out_whatever_the_s
     iw.admit(100)
     assert iw.stop_images() == 30
     assert np.allclose(iw.scores(images[7]), brute_scores(images, images[7], 100, stop=0.3))
-    assert np.allclose(ImageWords(V, stop_fraction=1.0, stop_minimum=0, stop_maximum=None).stop_images(), 0)
+    unbounded = ImageWords(V, stop_fraction=1.0, stop_minimum=5, stop_maximum=None)
+    for k, nearest in enumerate(images):
+        unbounded.add(k, nearest)
+    unbounded.admit(100)
+    assert unbounded.stop_images() == 100  # the share alone: the common words count
+    assert np.allclose(unbounded.scores(images[7]), brute_scores(images, images[7], 100))
 
 
 def test_the_location_of_the_image_sharing_the_most_fine_words_ranks_first():
