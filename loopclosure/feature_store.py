@@ -52,23 +52,25 @@ class Segment:
     def n(self) -> int:
         return len(self.arrays[OFFSETS]) - 1
 
+    def _rows(self, local: int) -> slice:
+        """Where one image's rows lie in the per-keypoint arrays."""
+        offsets = self.arrays[OFFSETS]
+        return slice(int(offsets[local]), int(offsets[local + 1]))
+
     def features(self, local: int) -> Features:
-        a = self.arrays
-        part = slice(int(a[OFFSETS][local]), int(a[OFFSETS][local + 1]))
+        a, part = self.arrays, self._rows(local)
         w, h = (int(v) for v in a[SIZES][local])
         return Features(np.asarray(a[POINTS][part]), np.asarray(a[DESCRIPTORS][part]),
                         np.asarray(a[SCORES][part]) if SCORES in a else None, (w, h) if w > 0 else None)
 
     def descriptors(self, local: int) -> np.ndarray:
         """One image's descriptors alone (a load that needs no keypoints reads only these rows)."""
-        a = self.arrays
-        return np.asarray(a[DESCRIPTORS][int(a[OFFSETS][local]):int(a[OFFSETS][local + 1])])
+        return np.asarray(self.arrays[DESCRIPTORS][self._rows(local)])
 
     def words(self, local: int) -> np.ndarray | None:
-        a = self.arrays
-        if WORDS not in a:
+        if WORDS not in self.arrays:
             return None
-        return np.asarray(a[WORDS][int(a[OFFSETS][local]):int(a[OFFSETS][local + 1])], dtype=np.int64)
+        return np.asarray(self.arrays[WORDS][self._rows(local)], dtype=np.int64)
 
     def index_state(self, local: int) -> dict[str, np.ndarray] | None:
         state = {}
