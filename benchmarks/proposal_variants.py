@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from loopclosure.detector import STAGES
 from scale import MARGIN, _sequence, cache_path, render_cache, run_mode
 
 ROOT = Path(__file__).resolve().parents[1]
-STAGE_NAMES = ("descriptor", "features", "proposals", "search", "filter", "verification", "update")
 
 
 def score(records, gt, frames: int) -> dict:
@@ -46,7 +46,7 @@ def score(records, gt, frames: int) -> dict:
             "false": sum(1 for i in loops if not (gt.has_loop(i) and right(i))),
             "images_searched_median_last_1000": float(np.median(records["images_searched"][last])),
             "median_ms_last_1000": round(float(np.median(records["wall_ms"][last])), 2),
-            "stages_median_ms_last_1000": {k: round(float(np.median(records[k][last])), 2) for k in STAGE_NAMES}}
+            "stages_median_ms_last_1000": {k: round(float(np.median(records[k][last])), 2) for k in STAGES}}
 
 
 def main() -> None:
