@@ -152,16 +152,18 @@ def test_words_in_more_than_the_stop_count_of_images_are_left_out_whatever_the_s
     rng = np.random.default_rng(4)
     common = rng.integers(0, V, (5, 2))  # in every image
     images = [np.vstack([common, rng.integers(0, V, (30, 2))]) for _ in range(100)]
-    iw = ImageWords(V, stop_fraction=1.0, stop_minimum=5, stop_maximum=30)
-    for k, nearest in enumerate(images):
-        iw.add(k, nearest)
-    iw.admit(100)
+
+    def mapped(stop_maximum: int | None) -> ImageWords:
+        iw = ImageWords(V, stop_fraction=1.0, stop_minimum=5, stop_maximum=stop_maximum)
+        for k, nearest in enumerate(images):
+            iw.add(k, nearest)
+        iw.admit(100)
+        return iw
+
+    iw = mapped(30)
     assert iw.stop_images() == 30
     assert np.allclose(iw.scores(images[7]), brute_scores(images, images[7], 100, stop=0.3))
-    unbounded = ImageWords(V, stop_fraction=1.0, stop_minimum=5, stop_maximum=None)
-    for k, nearest in enumerate(images):
-        unbounded.add(k, nearest)
-    unbounded.admit(100)
+    unbounded = mapped(None)
     assert unbounded.stop_images() == 100  # the share alone: the common words count
     assert np.allclose(unbounded.scores(images[7]), brute_scores(images, images[7], 100))
 
