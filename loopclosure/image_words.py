@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import hamming
 
 # Stop words: a fine word held by more than this share of the counted images (and by more than
 # STOP_MINIMUM of them) is left out of a query. On the first 10,000 frames of two synthetic drives a
@@ -323,6 +324,13 @@ class ImageWords:
             word_idf = idf[fresh]
             distinct = int(word_of[-1]) + 1 if word_of.size else 0
             repeated = np.bincount(word_of)[word_of] > 1  # rows whose word another of the frame's descriptors has
+        if hamming.kernels is not None:
+            if signed is None:
+                self._add_compiled(scores, query, np.arange(query.size), np.arange(query.size), idf, None)
+            else:  # the words only one descriptor has first, as the loop below sums them
+                rows = np.concatenate([np.flatnonzero(~repeated), np.flatnonzero(repeated)])
+                self._add_compiled(scores, query, rows, word_of, word_idf, signed)
+            return scores
         for run in self.runs:
             lo, hi = run.ranges(query)
             counts = hi - lo
@@ -349,6 +357,22 @@ class ImageWords:
             words = np.concatenate([words[alone], pairs % max(distinct, 1)])
             scores[run.first:run.first + run.count] += np.bincount(images, word_idf[words], minlength=run.count)
         return scores
+
+    def _add_compiled(self, scores: np.ndarray, query: np.ndarray, rows: np.ndarray, row_word: np.ndarray,
+                      word_idf: np.ndarray, signed: np.ndarray | None) -> None:
+        """``scores``' sums in one compiled pass per run: each of the query's ``rows`` in turn adds its
+        word's IDF to the images of its postings (within ``max_hamming`` of its signature where
+        ``signed``), each image once per word; the same sums, in the same order, as the numpy loop."""
+        rows, row_word = rows.astype(np.int64), row_word.astype(np.int64)
+        word_idf = np.ascontiguousarray(word_idf, np.float64)
+        for run in self.runs:
+            lo, hi = run.ranges(query)
+            last_word = np.full(run.count, -1, np.int64)
+            hamming.kernels.score_postings(
+                run.offsets, run.offsets.dtype == np.int32, run.offsets.size, lo.astype(np.int64),
+                hi.astype(np.int64), query.size, rows, row_word, word_idf.size, word_idf, rows.size,
+                signed, run.signatures if signed is not None else None, self.max_hamming or 0,
+                last_word, scores[run.first:run.first + run.count], run.count)
 
     def stop_images(self) -> float:
         """The most counted images a word may be held by and still count in a query."""
