@@ -432,8 +432,11 @@ class LoopDetector:
         continues. The filter's belief lags a revisit by a frame or two (its likelihood only
         multiplies the prior by about 1-3), so on a sparse sequence its peak often sits on the
         image before the right one while the search already points at the right one."""
-        by_belief = sorted(scores, key=lambda i: -self.filter.belief[i])[: self.params.verify_candidates]
-        by_score = sorted(scores, key=lambda i: -scores[i])
+        # stable sorts of the scored images in their order (ties: the earlier), as arrays: a Python
+        # key per image cost 0.4 ms a frame at a few hundred images
+        images = np.fromiter(scores, np.int64, len(scores))
+        by_belief = images[np.argsort(-self.filter.belief[images], kind="stable")[: self.params.verify_candidates]].tolist()
+        by_score = images[np.argsort(-np.fromiter(scores.values(), np.float64, len(scores)), kind="stable")].tolist()
         chosen = list(by_belief)
         if self.params.verify_best_scored and by_score and by_score[0] not in chosen:
             chosen.append(by_score[0])
