@@ -2,10 +2,10 @@
 
 ``loopclosure._hamming`` (C, built with the package) finds each query's nearest codes in one
 pass, and the mutual matcher's backward search (each code's nearest query) in that same pass:
-1,000 ORB descriptors against 1,024 shared words take about 1.4 ms instead of faiss's 2.3, and
-matching two images with the backward check 1.8 ms instead of 2.5 (docs/scale.md). Where the
-extension is not built, faiss's flat index gives the same neighbours. Ties go to the lower index
-either way.
+the two nearest of 1,024 shared words of 1,000 ORB descriptors take 1.3 ms instead of faiss's
+1.9, and matching two images with the backward check 1.5-1.6 ms instead of 2.1-2.5, on one core
+of an AVX2 host (``benchmarks/hamming.py``). Where the extension is not built, faiss's flat index
+gives the same neighbours. Ties go to the lower index either way.
 """
 
 from __future__ import annotations

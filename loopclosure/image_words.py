@@ -31,6 +31,10 @@ descriptors that share a fine word each keep their signature).
 
 With ``detector.image_search = image_words`` the same scores also rank the images of the proposed
 locations for the filter, in place of a search of each location's index of local features.
+
+Where ``loopclosure._hamming`` is built (``loopclosure.hamming.kernels``), each run's postings are
+gathered, compared and summed in one compiled pass, to the same scores bit for bit: 1.9 ms a frame
+instead of 2.9 at 21,815 images of a synthetic drive (docs/scale.md).
 """
 
 from __future__ import annotations
