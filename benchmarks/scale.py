@@ -409,6 +409,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.load_worker:
         load_worker(Path(args.load_worker[0]), Path(args.load_worker[1]))
         return 0
+    from loopclosure import hamming
     from loopclosure.config import Config
 
     index = args.index or Config().index.name
@@ -476,7 +477,9 @@ def main(argv: list[str] | None = None) -> int:
                     "processor": platform.machine(),
                     "python": platform.python_version(), "load_average_before": [round(x, 2) for x in load_before],
                     "load_average_after": [round(x, 2) for x in load_after],
-                    "load_average_note": "of this invocation; each mode's own measurement is runs.MODE.load_average_start_end"},
+                    "load_average_note": "of this invocation; each mode's own measurement is runs.MODE.load_average_start_end",
+                    # the compiled Hamming searches, or faiss's and numpy's (the same results, slower)
+                    "compiled_hamming": hamming.compiled()},
         "runs": runs,
         "hierarchy": {}, "flat": {},
     }

@@ -49,6 +49,32 @@ static inline int distance32(const uint8_t *a, const uint8_t *b) {
            __builtin_popcountll(word(a + 16) ^ word(b + 16)) + __builtin_popcountll(word(a + 24) ^ word(b + 24));
 }
 
+/* the two nearest so far (d1 <= d2) with code j at distance d; ties stay with the earlier code */
+static inline void keep_two(int d, int64_t j, int *d1, int *d2, int64_t *i1, int64_t *i2) {
+    if (d < *d2) {
+        if (d < *d1) {
+            *d2 = *d1;
+            *i2 = *i1;
+            *d1 = d;
+            *i1 = j;
+        } else {
+            *d2 = d;
+            *i2 = j;
+        }
+    }
+}
+
+/* four queries' two nearest into their rows of the (distances, indices) result */
+static inline void store_two(int32_t *dist, int64_t *idx, const int *d1, const int *d2, const int64_t *i1,
+                             const int64_t *i2) {
+    for (int r = 0; r < 4; r++) {
+        dist[2 * r] = d1[r];
+        dist[2 * r + 1] = d2[r];
+        idx[2 * r] = i1[r];
+        idx[2 * r + 1] = i2[r];
+    }
+}
+
 /* d into the ascending (dist, idx) list of k: after the entries it does not beat (ties stay first) */
 static inline void insert(int32_t *dist, int64_t *idx, Py_ssize_t k, int d, int64_t j) {
     if (d >= dist[k - 1])
@@ -79,25 +105,10 @@ KERNEL static void knn_loop(const uint8_t *q, Py_ssize_t nq, const uint8_t *code
                 const uint8_t *y = codes + j * 32;
                 for (int r = 0; r < 4; r++) {
                     int d = distance32(x + 32 * r, y);
-                    if (d < d2[r]) {
-                        if (d < d1[r]) {
-                            d2[r] = d1[r];
-                            i2[r] = i1[r];
-                            d1[r] = d;
-                            i1[r] = j;
-                        } else {
-                            d2[r] = d;
-                            i2[r] = j;
-                        }
-                    }
+                    keep_two(d, j, &d1[r], &d2[r], &i1[r], &i2[r]);
                 }
             }
-            for (int r = 0; r < 4; r++) {
-                dist[2 * (i + r)] = d1[r];
-                dist[2 * (i + r) + 1] = d2[r];
-                idx[2 * (i + r)] = i1[r];
-                idx[2 * (i + r) + 1] = i2[r];
-            }
+            store_two(dist + 2 * i, idx + 2 * i, d1, d2, i1, i2);
         }
     }
     if (bytes == 32) {  /* four queries at a time share each code's load; only a closer code is inserted */
@@ -139,12 +150,8 @@ KERNEL static void mutual_loop(const uint8_t *q, Py_ssize_t nq, const uint8_t *c
     if (bytes == 32) {  /* four queries at a time share each code's load and its column's update */
         for (; i + 4 <= nq; i += 4) {
             const uint8_t *x = q + i * 32;
-            int d1[4], d2[4];
-            int64_t i1[4], i2[4];
-            for (int r = 0; r < 4; r++) {
-                d1[r] = d2[r] = FAR;
-                i1[r] = i2[r] = -1;
-            }
+            int d1[4] = {FAR, FAR, FAR, FAR}, d2[4] = {FAR, FAR, FAR, FAR};
+            int64_t i1[4] = {-1, -1, -1, -1}, i2[4] = {-1, -1, -1, -1};
             for (Py_ssize_t j = 0; j < n; j++) {
                 const uint8_t *y = codes + j * 32;
                 int cd = col_dist[j];
@@ -155,27 +162,12 @@ KERNEL static void mutual_loop(const uint8_t *q, Py_ssize_t nq, const uint8_t *c
                         cd = d;
                         ci = i + r;
                     }
-                    if (d < d2[r]) {
-                        if (d < d1[r]) {
-                            d2[r] = d1[r];
-                            i2[r] = i1[r];
-                            d1[r] = d;
-                            i1[r] = j;
-                        } else {
-                            d2[r] = d;
-                            i2[r] = j;
-                        }
-                    }
+                    keep_two(d, j, &d1[r], &d2[r], &i1[r], &i2[r]);
                 }
                 col_dist[j] = cd;
                 col[j] = ci;
             }
-            for (int r = 0; r < 4; r++) {
-                dist[2 * (i + r)] = d1[r];
-                dist[2 * (i + r) + 1] = d2[r];
-                idx[2 * (i + r)] = i1[r];
-                idx[2 * (i + r) + 1] = i2[r];
-            }
+            store_two(dist + 2 * i, idx + 2 * i, d1, d2, i1, i2);
         }
     }
     for (; i < nq; i++) {
@@ -217,14 +209,36 @@ KERNEL static void score_loop(const uint8_t *offsets, int wide, const int64_t *l
 
 /* --- the Python side: buffers in, results written into the caller's arrays ----------------- */
 
-static int take(PyObject *obj, Py_buffer *view, int writable, const char *name, Py_ssize_t itemsize,
-                Py_ssize_t count) {
-    if (PyObject_GetBuffer(obj, view, writable ? PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS : PyBUF_C_CONTIGUOUS) < 0)
-        return -1;
-    if (count >= 0 && view->len != itemsize * count) {
-        PyErr_Format(PyExc_ValueError, "%s holds %zd bytes, expected %zd", name, view->len, itemsize * count);
-        PyBuffer_Release(view);
-        return -1;
+typedef struct {
+    PyObject *obj;  /* Py_None: an absent optional array (its view stays empty) */
+    int writable;
+    const char *name;
+    Py_ssize_t itemsize, count;
+} Want;
+
+static void release_all(Py_buffer *views, int n) {
+    for (int i = 0; i < n; i++)
+        PyBuffer_Release(&views[i]);  /* a no-op on a view never taken */
+}
+
+/* every wanted buffer, C-contiguous and of its size, or none of them (and the error set) */
+static int take_all(const Want *wants, Py_buffer *views, int n) {
+    memset(views, 0, sizeof(Py_buffer) * n);
+    for (int i = 0; i < n; i++) {
+        if (wants[i].obj == Py_None)
+            continue;
+        int flags = wants[i].writable ? PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS : PyBUF_C_CONTIGUOUS;
+        if (PyObject_GetBuffer(wants[i].obj, &views[i], flags) < 0) {
+            memset(&views[i], 0, sizeof(Py_buffer));
+            release_all(views, i);
+            return -1;
+        }
+        if (views[i].len != wants[i].itemsize * wants[i].count) {
+            PyErr_Format(PyExc_ValueError, "%s holds %zd bytes, expected %zd", wants[i].name, views[i].len,
+                         wants[i].itemsize * wants[i].count);
+            release_all(views, i + 1);
+            return -1;
+        }
     }
     return 0;
 }
@@ -238,30 +252,16 @@ static PyObject *knn(PyObject *self, PyObject *args) {
         PyErr_SetString(PyExc_ValueError, "k and the code size must be positive");
         return NULL;
     }
-    Py_buffer q, c, d, ix;
-    if (take(oq, &q, 0, "queries", bytes, nq) < 0)
+    Want wants[] = {{oq, 0, "queries", bytes, nq}, {oc, 0, "codes", bytes, n},
+                    {od, 1, "distances", 4, nq * k}, {oi, 1, "indices", 8, nq * k}};
+    Py_buffer v[4];
+    if (take_all(wants, v, 4) < 0)
         return NULL;
-    if (take(oc, &c, 0, "codes", bytes, n) < 0)
-        goto q_;
-    if (take(od, &d, 1, "distances", 4, nq * k) < 0)
-        goto c_;
-    if (take(oi, &ix, 1, "indices", 8, nq * k) < 0)
-        goto d_;
     Py_BEGIN_ALLOW_THREADS
-    knn_loop(q.buf, nq, c.buf, n, bytes, k, d.buf, ix.buf);
+    knn_loop(v[0].buf, nq, v[1].buf, n, bytes, k, v[2].buf, v[3].buf);
     Py_END_ALLOW_THREADS
-    PyBuffer_Release(&ix);
-    PyBuffer_Release(&d);
-    PyBuffer_Release(&c);
-    PyBuffer_Release(&q);
+    release_all(v, 4);
     Py_RETURN_NONE;
-d_:
-    PyBuffer_Release(&d);
-c_:
-    PyBuffer_Release(&c);
-q_:
-    PyBuffer_Release(&q);
-    return NULL;
 }
 
 static PyObject *mutual(PyObject *self, PyObject *args) {
@@ -273,40 +273,17 @@ static PyObject *mutual(PyObject *self, PyObject *args) {
         PyErr_SetString(PyExc_ValueError, "the code size must be positive");
         return NULL;
     }
-    Py_buffer q, c, d, ix, cd, ci;
-    if (take(oq, &q, 0, "queries", bytes, nq) < 0)
+    Want wants[] = {{oq, 0, "queries", bytes, nq}, {oc, 0, "codes", bytes, n},
+                    {od, 1, "distances", 4, 2 * nq}, {oi, 1, "indices", 8, 2 * nq},
+                    {ocd, 1, "code distances", 4, n}, {oci, 1, "code nearest", 8, n}};
+    Py_buffer v[6];
+    if (take_all(wants, v, 6) < 0)
         return NULL;
-    if (take(oc, &c, 0, "codes", bytes, n) < 0)
-        goto q_;
-    if (take(od, &d, 1, "distances", 4, 2 * nq) < 0)
-        goto c_;
-    if (take(oi, &ix, 1, "indices", 8, 2 * nq) < 0)
-        goto d_;
-    if (take(ocd, &cd, 1, "code distances", 4, n) < 0)
-        goto i_;
-    if (take(oci, &ci, 1, "code nearest", 8, n) < 0)
-        goto cd_;
     Py_BEGIN_ALLOW_THREADS
-    mutual_loop(q.buf, nq, c.buf, n, bytes, d.buf, ix.buf, cd.buf, ci.buf);
+    mutual_loop(v[0].buf, nq, v[1].buf, n, bytes, v[2].buf, v[3].buf, v[4].buf, v[5].buf);
     Py_END_ALLOW_THREADS
-    PyBuffer_Release(&ci);
-    PyBuffer_Release(&cd);
-    PyBuffer_Release(&ix);
-    PyBuffer_Release(&d);
-    PyBuffer_Release(&c);
-    PyBuffer_Release(&q);
+    release_all(v, 6);
     Py_RETURN_NONE;
-cd_:
-    PyBuffer_Release(&cd);
-i_:
-    PyBuffer_Release(&ix);
-d_:
-    PyBuffer_Release(&d);
-c_:
-    PyBuffer_Release(&c);
-q_:
-    PyBuffer_Release(&q);
-    return NULL;
 }
 
 static PyObject *score_postings(PyObject *self, PyObject *args) {
@@ -316,87 +293,44 @@ static PyObject *score_postings(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "OinOOnOOnOnOOiOOn", &ooff, &wide, &postings, &olo, &ohi, &nq, &orows, &oword,
                           &words, &oidf, &nrows, &orsig, &osig, &radius, &olast, &oout, &images))
         return NULL;
-    int signed_ = orsig != Py_None;
-    Py_buffer off, lo, hi, rows, word, idf, rsig = {0}, sig = {0}, last, out;
-    if (take(ooff, &off, 0, "offsets", wide ? 4 : 2, postings) < 0)
+    if ((orsig == Py_None) != (osig == Py_None)) {
+        PyErr_SetString(PyExc_ValueError, "signatures are needed for both the rows and the postings, or neither");
         return NULL;
-    if (take(olo, &lo, 0, "lo", 8, nq) < 0)
-        goto off_;
-    if (take(ohi, &hi, 0, "hi", 8, nq) < 0)
-        goto lo_;
-    if (take(orows, &rows, 0, "rows", 8, nrows) < 0)
-        goto hi_;
-    if (take(oword, &word, 0, "row words", 8, nq) < 0)
-        goto rows_;
-    if (take(oidf, &idf, 0, "word idf", 8, words) < 0)
-        goto word_;
-    if (signed_ && take(orsig, &rsig, 0, "row signatures", 8, nq) < 0)
-        goto idf_;
-    if (signed_ && take(osig, &sig, 0, "signatures", 8, postings) < 0)
-        goto rsig_;
-    if (take(olast, &last, 1, "last word", 8, images) < 0)
-        goto sig_;
-    if (take(oout, &out, 1, "scores", 8, images) < 0)
-        goto last_;
+    }
+    Want wants[] = {{ooff, 0, "offsets", wide ? 4 : 2, postings}, {olo, 0, "lo", 8, nq}, {ohi, 0, "hi", 8, nq},
+                    {orows, 0, "rows", 8, nrows}, {oword, 0, "row words", 8, nq}, {oidf, 0, "word idf", 8, words},
+                    {orsig, 0, "row signatures", 8, nq}, {osig, 0, "signatures", 8, postings},
+                    {olast, 1, "last word", 8, images}, {oout, 1, "scores", 8, images}};
+    Py_buffer v[10];
+    if (take_all(wants, v, 10) < 0)
+        return NULL;
     /* every range and index is checked before the loop trusts them */
-    const int64_t *plo = lo.buf, *phi = hi.buf, *prow = rows.buf, *pword = word.buf;
+    const int64_t *lo = v[1].buf, *hi = v[2].buf, *rows = v[3].buf, *row_word = v[4].buf;
     for (Py_ssize_t r = 0; r < nq; r++) {
-        if (plo[r] < 0 || phi[r] > postings || plo[r] > phi[r] || pword[r] < 0 || pword[r] >= words) {
+        if (lo[r] < 0 || hi[r] > postings || lo[r] > hi[r] || row_word[r] < 0 || row_word[r] >= words) {
             PyErr_SetString(PyExc_ValueError, "a posting range or word is out of bounds");
-            goto out_;
+            release_all(v, 10);
+            return NULL;
         }
     }
     for (Py_ssize_t r = 0; r < nrows; r++) {
-        if (prow[r] < 0 || prow[r] >= nq) {
+        if (rows[r] < 0 || rows[r] >= nq) {
             PyErr_SetString(PyExc_ValueError, "a row is out of bounds");
-            goto out_;
+            release_all(v, 10);
+            return NULL;
         }
     }
     int64_t bad = -1;
     Py_BEGIN_ALLOW_THREADS
-    score_loop(off.buf, wide, plo, phi, prow, nrows, pword, idf.buf, signed_ ? rsig.buf : NULL,
-               signed_ ? sig.buf : NULL, radius, last.buf, out.buf, images, &bad);
+    score_loop(v[0].buf, wide, lo, hi, rows, nrows, row_word, v[5].buf, v[6].buf, v[7].buf, radius, v[8].buf,
+               v[9].buf, images, &bad);
     Py_END_ALLOW_THREADS
+    release_all(v, 10);
     if (bad >= 0) {
         PyErr_Format(PyExc_ValueError, "posting %lld names an image outside the run", (long long)bad);
-        goto out_;
+        return NULL;
     }
-    PyBuffer_Release(&out);
-    PyBuffer_Release(&last);
-    if (signed_) {
-        PyBuffer_Release(&sig);
-        PyBuffer_Release(&rsig);
-    }
-    PyBuffer_Release(&idf);
-    PyBuffer_Release(&word);
-    PyBuffer_Release(&rows);
-    PyBuffer_Release(&hi);
-    PyBuffer_Release(&lo);
-    PyBuffer_Release(&off);
     Py_RETURN_NONE;
-out_:
-    PyBuffer_Release(&out);
-last_:
-    PyBuffer_Release(&last);
-sig_:
-    if (signed_)
-        PyBuffer_Release(&sig);
-rsig_:
-    if (signed_)
-        PyBuffer_Release(&rsig);
-idf_:
-    PyBuffer_Release(&idf);
-word_:
-    PyBuffer_Release(&word);
-rows_:
-    PyBuffer_Release(&rows);
-hi_:
-    PyBuffer_Release(&hi);
-lo_:
-    PyBuffer_Release(&lo);
-off_:
-    PyBuffer_Release(&off);
-    return NULL;
 }
 
 static PyMethodDef methods[] = {

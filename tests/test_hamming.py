@@ -101,3 +101,21 @@ def test_compiled_fine_word_scores_are_numpy_s_to_the_bit(monkeypatch, max_hammi
             summed_by_numpy = iw.scores(query, descriptors)
         assert compiled.any()
         np.testing.assert_array_equal(compiled, summed_by_numpy)
+
+
+@needs_compiled
+def test_the_compiled_searches_refuse_arrays_of_the_wrong_size():
+    queries, codes = np.zeros((2, 32), np.uint8), np.zeros((3, 32), np.uint8)
+    with pytest.raises(ValueError, match="distances holds 4 bytes, expected 8"):
+        hamming.kernels.knn(queries, 2, codes, 3, 32, 1, np.empty(1, np.int32), np.empty(2, np.int64))
+    with pytest.raises(ValueError, match="code nearest holds"):
+        hamming.kernels.mutual(queries, 2, codes, 3, 32, np.empty(4, np.int32), np.empty(4, np.int64),
+                               np.empty(3, np.int32), np.empty(2, np.int64))
+    offsets = np.array([0, 1, 5], np.uint16)  # the last names image 5 of a run of 2
+    one = np.zeros(1, np.int64)
+    with pytest.raises(ValueError, match="posting 2 names an image outside the run"):
+        hamming.kernels.score_postings(offsets, False, 3, one, np.array([3]), 1, one, one, 1, np.ones(1), 1,
+                                       None, None, 0, np.full(2, -1, np.int64), np.zeros(2), 2)
+    with pytest.raises(ValueError, match="posting range"):
+        hamming.kernels.score_postings(offsets, False, 3, one, np.array([4]), 1, one, one, 1, np.ones(1), 1,
+                                       None, None, 0, np.full(2, -1, np.int64), np.zeros(2), 2)
