@@ -89,7 +89,7 @@ class SharedQuantizer:
     def _search(self, descriptors: np.ndarray, nprobe: int) -> tuple[np.ndarray, np.ndarray]:
         if len(descriptors) == 0:
             return self.index.search(descriptors, nprobe)
-        if self.centroids.dtype == np.uint8:  # the same neighbours as self.index's, in 60 % of the time
+        if self.centroids.dtype == np.uint8:  # self.index's neighbours, faster (benchmarks/hamming.py)
             return hamming.knn(descriptors, self.centroids, nprobe)
         # float centroids: one product and torch's top-k, a third of faiss's flat search (whose
         # per-query heap costs 16 ms of 1,000 XFeat descriptors against 1,024 centroids, this 6)
