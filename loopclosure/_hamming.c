@@ -75,6 +75,38 @@ static inline void store_two(int32_t *dist, int64_t *idx, const int *d1, const i
     }
 }
 
+/* the two nearest codes of queries i .. i + 3 (32 bytes each), and with track each code's nearest
+   query so far in (col_dist, col); always inlined, so that the constant track leaves no test per pair */
+#if defined(__GNUC__)
+#define INLINE static inline __attribute__((always_inline))
+#else
+#define INLINE static inline
+#endif
+INLINE void two_nearest_of_four(const uint8_t *q, Py_ssize_t i, const uint8_t *codes, Py_ssize_t n,
+                                int32_t *dist, int64_t *idx, int32_t *col_dist, int64_t *col, const int track) {
+    const uint8_t *x = q + i * 32;
+    int d1[4] = {FAR, FAR, FAR, FAR}, d2[4] = {FAR, FAR, FAR, FAR};
+    int64_t i1[4] = {-1, -1, -1, -1}, i2[4] = {-1, -1, -1, -1};
+    for (Py_ssize_t j = 0; j < n; j++) {
+        const uint8_t *y = codes + j * 32;
+        int cd = track ? col_dist[j] : 0;
+        int64_t ci = track ? col[j] : 0;
+        for (int r = 0; r < 4; r++) {
+            int d = distance32(x + 32 * r, y);
+            if (track && d < cd) {
+                cd = d;
+                ci = i + r;
+            }
+            keep_two(d, j, &d1[r], &d2[r], &i1[r], &i2[r]);
+        }
+        if (track) {
+            col_dist[j] = cd;
+            col[j] = ci;
+        }
+    }
+    store_two(dist + 2 * i, idx + 2 * i, d1, d2, i1, i2);
+}
+
 /* d into the ascending (dist, idx) list of k: after the entries it does not beat (ties stay first) */
 static inline void insert(int32_t *dist, int64_t *idx, Py_ssize_t k, int d, int64_t j) {
     if (d >= dist[k - 1])
@@ -96,21 +128,9 @@ KERNEL static void knn_loop(const uint8_t *q, Py_ssize_t nq, const uint8_t *code
         idx[i] = -1;
     }
     Py_ssize_t i = 0;
-    if (bytes == 32 && k == 2) {  /* the ratio test's two: kept in registers */
-        for (; i + 4 <= nq; i += 4) {
-            const uint8_t *x = q + i * 32;
-            int d1[4] = {FAR, FAR, FAR, FAR}, d2[4] = {FAR, FAR, FAR, FAR};
-            int64_t i1[4] = {-1, -1, -1, -1}, i2[4] = {-1, -1, -1, -1};
-            for (Py_ssize_t j = 0; j < n; j++) {
-                const uint8_t *y = codes + j * 32;
-                for (int r = 0; r < 4; r++) {
-                    int d = distance32(x + 32 * r, y);
-                    keep_two(d, j, &d1[r], &d2[r], &i1[r], &i2[r]);
-                }
-            }
-            store_two(dist + 2 * i, idx + 2 * i, d1, d2, i1, i2);
-        }
-    }
+    if (bytes == 32 && k == 2)  /* the ratio test's two: kept in registers */
+        for (; i + 4 <= nq; i += 4)
+            two_nearest_of_four(q, i, codes, n, dist, idx, NULL, NULL, 0);
     if (bytes == 32) {  /* four queries at a time share each code's load; only a closer code is inserted */
         for (; i + 4 <= nq; i += 4) {
             const uint8_t *x = q + i * 32;
@@ -147,29 +167,9 @@ KERNEL static void mutual_loop(const uint8_t *q, Py_ssize_t nq, const uint8_t *c
         idx[i] = -1;
     }
     Py_ssize_t i = 0;
-    if (bytes == 32) {  /* four queries at a time share each code's load and its column's update */
-        for (; i + 4 <= nq; i += 4) {
-            const uint8_t *x = q + i * 32;
-            int d1[4] = {FAR, FAR, FAR, FAR}, d2[4] = {FAR, FAR, FAR, FAR};
-            int64_t i1[4] = {-1, -1, -1, -1}, i2[4] = {-1, -1, -1, -1};
-            for (Py_ssize_t j = 0; j < n; j++) {
-                const uint8_t *y = codes + j * 32;
-                int cd = col_dist[j];
-                int64_t ci = col[j];
-                for (int r = 0; r < 4; r++) {
-                    int d = distance32(x + 32 * r, y);
-                    if (d < cd) {
-                        cd = d;
-                        ci = i + r;
-                    }
-                    keep_two(d, j, &d1[r], &d2[r], &i1[r], &i2[r]);
-                }
-                col_dist[j] = cd;
-                col[j] = ci;
-            }
-            store_two(dist + 2 * i, idx + 2 * i, d1, d2, i1, i2);
-        }
-    }
+    if (bytes == 32)  /* four queries at a time share each code's load and its column's update */
+        for (; i + 4 <= nq; i += 4)
+            two_nearest_of_four(q, i, codes, n, dist, idx, col_dist, col, 1);
     for (; i < nq; i++) {
         const uint8_t *a = q + i * bytes;
         for (Py_ssize_t j = 0; j < n; j++) {
