@@ -50,19 +50,13 @@ def _best_ms(fn, repeats: int) -> float:
     return min(times) * 1000.0
 
 
-def _faiss_knn(queries, codes, k):
-    import faiss
-
-    index = faiss.IndexBinaryFlat(codes.shape[1] * 8)
-    index.add(codes)
-    return index.search(queries, k)
-
-
 def _faiss_mutual(queries, codes):
     """The bruteforce matcher's two faiss searches: forward, then the ratio test's survivors back."""
-    dist, nearest = _faiss_knn(queries, codes, 2)
+    from loopclosure.hamming import faiss_knn
+
+    dist, nearest = faiss_knn(queries, codes, 2)
     matched = np.unique(nearest[dist[:, 0] < 0.8 * dist[:, 1], 0])
-    _, back = _faiss_knn(np.ascontiguousarray(codes[matched]), queries, 1)
+    _, back = faiss_knn(codes[matched], queries, 1)
     return dist, nearest, matched, back[:, 0]
 
 
@@ -88,8 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     rows: dict[str, dict] = {}
     for k in (2, 4):
         compiled = [_best_ms(lambda d=d: hamming.knn(d, centroids, k), args.repeats) for d in frames]
-        by_faiss = [_best_ms(lambda d=d: _faiss_knn(d, centroids, k), args.repeats) for d in frames]
-        same = all(np.array_equal(hamming.knn(d, centroids, k)[1], _faiss_knn(d, centroids, k)[1]) for d in frames)
+        by_faiss = [_best_ms(lambda d=d: hamming.faiss_knn(d, centroids, k), args.repeats) for d in frames]
+        same = all(np.array_equal(hamming.knn(d, centroids, k)[1], hamming.faiss_knn(d, centroids, k)[1]) for d in frames)
         rows[f"shared words, {k} nearest of 1,024"] = {
             "compiled_ms": round(float(np.median(compiled)), 3), "faiss_ms": round(float(np.median(by_faiss)), 3),
             "same_neighbours": same}

@@ -38,16 +38,22 @@ def knn(queries: np.ndarray, codes: np.ndarray, k: int) -> tuple[np.ndarray, np.
         raise ValueError(f"queries of {queries.shape[1]} bytes against codes of {codes.shape[1]}")
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
+    if kernels is None:
+        return faiss_knn(queries, codes, k)
     dist = np.empty((len(queries), k), np.int32)
     idx = np.empty((len(queries), k), np.int64)
-    if kernels is not None:
-        kernels.knn(queries, len(queries), codes, len(codes), queries.shape[1], k, dist, idx)
-        return dist, idx
+    kernels.knn(queries, len(queries), codes, len(codes), queries.shape[1], k, dist, idx)
+    return dist, idx
+
+
+def faiss_knn(queries: np.ndarray, codes: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``knn`` by faiss's flat binary index: the search where the extension is not built, and the
+    reference the compiled one is checked and timed against."""
     import faiss
 
     index = faiss.IndexBinaryFlat(codes.shape[1] * 8)
-    index.add(codes)
-    dist, idx = index.search(queries, k)
+    index.add(np.ascontiguousarray(codes, dtype=np.uint8))
+    dist, idx = index.search(np.ascontiguousarray(queries, dtype=np.uint8), k)
     return dist.astype(np.int32), idx.astype(np.int64)
 
 

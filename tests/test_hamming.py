@@ -16,14 +16,6 @@ def codes_near(rng, centres: np.ndarray, rows: int, flip: float) -> np.ndarray:
     return picked ^ np.packbits(rng.random((rows, centres.shape[1] * 8)) < flip, axis=1)
 
 
-def faiss_knn(queries: np.ndarray, codes: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    import faiss
-
-    index = faiss.IndexBinaryFlat(codes.shape[1] * 8)
-    index.add(codes)
-    return index.search(queries, k)
-
-
 @needs_compiled
 @pytest.mark.parametrize("bytes_", [32, 61, 8])  # ORB's 32, AKAZE's 61 (no whole 64-bit words), BRIEF-64's 8
 @pytest.mark.parametrize("k", [1, 2, 4, 7])
@@ -33,7 +25,7 @@ def test_the_k_nearest_codes_are_faiss_s_ties_included(bytes_, k):
     codes = codes_near(rng, centres, 300, 0.1)
     queries = codes_near(rng, centres, 203, 0.1)  # not a multiple of four: the rows after the blocks too
     dist, idx = hamming.knn(queries, codes, k)
-    want_dist, want_idx = faiss_knn(queries, codes, k)
+    want_dist, want_idx = hamming.faiss_knn(queries, codes, k)
     np.testing.assert_array_equal(idx, want_idx)
     np.testing.assert_array_equal(dist, want_dist)
 
@@ -58,8 +50,8 @@ def test_mutual_search_gives_each_code_its_nearest_query(monkeypatch, compiled, 
     centres = rng.integers(0, 256, (30, bytes_), dtype=np.uint8)
     queries, codes = codes_near(rng, centres, 150, 0.08), codes_near(rng, centres, 170, 0.08)
     dist, idx, nearest_query = hamming.mutual_knn(queries, codes)
-    want_dist, want_idx = faiss_knn(queries, codes, 2)
-    _, back = faiss_knn(codes, queries, 1)
+    want_dist, want_idx = hamming.faiss_knn(queries, codes, 2)
+    _, back = hamming.faiss_knn(codes, queries, 1)
     np.testing.assert_array_equal(idx, want_idx)
     np.testing.assert_array_equal(dist, want_dist)
     np.testing.assert_array_equal(nearest_query, back[:, 0])
