@@ -15,6 +15,8 @@ image_words to numpy where it is not built. */
 #include <stdint.h>
 #include <string.h>
 
+#include "_buffers.h"
+
 #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
 /* one copy with the POPCNT instruction, one without, chosen when the library loads */
 #define KERNEL __attribute__((target_clones("popcnt", "default")))
@@ -208,40 +210,6 @@ KERNEL static void score_loop(const uint8_t *offsets, int wide, const int64_t *l
 }
 
 /* --- the Python side: buffers in, results written into the caller's arrays ----------------- */
-
-typedef struct {
-    PyObject *obj;  /* Py_None: an absent optional array (its view stays empty) */
-    int writable;
-    const char *name;
-    Py_ssize_t itemsize, count;
-} Want;
-
-static void release_all(Py_buffer *views, int n) {
-    for (int i = 0; i < n; i++)
-        PyBuffer_Release(&views[i]);  /* a no-op on a view never taken */
-}
-
-/* every wanted buffer, C-contiguous and of its size, or none of them (and the error set) */
-static int take_all(const Want *wants, Py_buffer *views, int n) {
-    memset(views, 0, sizeof(Py_buffer) * n);
-    for (int i = 0; i < n; i++) {
-        if (wants[i].obj == Py_None)
-            continue;
-        int flags = wants[i].writable ? PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS : PyBUF_C_CONTIGUOUS;
-        if (PyObject_GetBuffer(wants[i].obj, &views[i], flags) < 0) {
-            memset(&views[i], 0, sizeof(Py_buffer));
-            release_all(views, i);
-            return -1;
-        }
-        if (views[i].len != wants[i].itemsize * wants[i].count) {
-            PyErr_Format(PyExc_ValueError, "%s holds %zd bytes, expected %zd", wants[i].name, views[i].len,
-                         wants[i].itemsize * wants[i].count);
-            release_all(views, i + 1);
-            return -1;
-        }
-    }
-    return 0;
-}
 
 static PyObject *knn(PyObject *self, PyObject *args) {
     PyObject *oq, *oc, *od, *oi;

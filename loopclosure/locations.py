@@ -11,10 +11,17 @@ from .distances import distance, minmax
 from .image_graph import ImageGraph
 from .types import LocalIndex, Metric
 
+try:  # the compiled nearest-image distances (loopclosure/_nearest.c); numpy's passes where not built
+    from . import _nearest
+except ImportError:
+    _nearest = None
+
 NearestImageSearch = Literal["exact", "hnsw"]
 # the nearest images a graph search asks for first: enough to hold several distinct locations
 # (a location's images lie along one stretch of street, so its nearest few are often its own)
 GRAPH_NEIGHBOURS = 64
+# the metrics loopclosure._nearest computes, by its number for each
+_COMPILED_METRICS = {"euclidean": 0, "cosine": 1}
 
 
 class UnindexedImages:
@@ -58,6 +65,11 @@ class ImageDescriptors:
         # for many frames, so the runs are far fewer than the images
         self._run_starts: list[int] = []
         self._run_arrays: tuple[np.ndarray, np.ndarray] | None = None  # (starts, locations), built on demand
+        # with the compiled Euclidean search: each row in half precision and how far it lies from the
+        # row, which bound the distances from half the bytes (loopclosure/_nearest.c)
+        self._halves = _nearest is not None and metric == "euclidean" and _nearest.two_stage()
+        self._half = np.zeros((0, 0), dtype=np.float16)
+        self._slack = np.zeros(0, dtype=np.float32)
 
     def append(self, g: np.ndarray, location: int) -> None:
         if self.n == len(self._rows):  # amortised growth: double the capacity
@@ -68,7 +80,18 @@ class ImageDescriptors:
             self._rows = rows
             self._sq = np.resize(self._sq, capacity)
             self.location = np.resize(self.location, capacity)
+            if self._halves:
+                half = np.zeros((capacity, g.size), dtype=np.float16)
+                if self.n:
+                    half[:self.n] = self._half[:self.n]
+                self._half, self._slack = half, np.resize(self._slack, capacity)
         self._rows[self.n] = g
+        if self._halves:
+            self._half[self.n] = self._rows[self.n]
+            # rounded up, so that it is never less than the distance it stands for
+            self._slack[self.n] = np.nextafter(np.float32(np.linalg.norm(
+                self._rows[self.n].astype(np.float64) - self._half[self.n].astype(np.float64)) * (1 + 1e-9)),
+                np.float32(np.inf))
         if self.search == "hnsw":
             if self._graph is None:
                 self._graph = ImageGraph(g.size, self.metric)
@@ -88,7 +111,11 @@ class ImageDescriptors:
 
         The minimum is taken over each run of consecutive images first (one vectorised reduction),
         then over the runs of each location: ``np.minimum.at`` over every image instead cost 2 ms a
-        frame at 21,815 images, five times the distances themselves."""
+        frame at 21,815 images, five times the distances themselves. Where ``loopclosure._nearest``
+        is built, Euclidean and cosine distances are one compiled pass over the rows that keeps
+        only each run's minimum, and Euclidean ones are bounded first from the rows in half
+        precision, to the same floats: 1.2 ms a frame instead of 2.0-2.2 at 50,000 images of 128
+        dimensions (a synthetic drive's map)."""
         d = np.full(locations, np.inf)
         if n <= 0:
             return d
@@ -96,6 +123,15 @@ class ImageDescriptors:
             starts = np.asarray(self._run_starts, dtype=np.int64)
             self._run_arrays = (starts, self.location[starts])
         starts, run_location = self._run_arrays
+        if _nearest is not None and self.metric in _COMPILED_METRICS:
+            q = np.ascontiguousarray(g, dtype=np.float32).reshape(-1)
+            if q.size != self._rows.shape[1]:
+                raise ValueError(f"a descriptor of {q.size} dimensions against images of {self._rows.shape[1]}")
+            half, slack = (self._half, self._slack) if self._halves else (None, None)
+            _nearest.nearest_per_run(self._rows, half, slack, len(self._rows), q.size, self._sq, q, float(q @ q),
+                                     float(np.linalg.norm(q)), _COMPILED_METRICS[self.metric], starts,
+                                     run_location, starts.size, min(n, self.n), d, locations)
+            return d
         runs = int(np.searchsorted(starts, n))  # the runs that begin among the first n images
         np.minimum.at(d, run_location[:runs], np.minimum.reduceat(self.distances(g, n), starts[:runs]))
         return d
