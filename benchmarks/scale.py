@@ -409,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.load_worker:
         load_worker(Path(args.load_worker[0]), Path(args.load_worker[1]))
         return 0
-    from loopclosure import hamming
+    from loopclosure import hamming, locations
     from loopclosure.config import Config
 
     index = args.index or Config().index.name
@@ -479,7 +479,9 @@ def main(argv: list[str] | None = None) -> int:
                     "load_average_after": [round(x, 2) for x in load_after],
                     "load_average_note": "of this invocation; each mode's own measurement is runs.MODE.load_average_start_end",
                     # the compiled Hamming searches, or faiss's and numpy's (the same results, slower)
-                    "compiled_hamming": hamming.compiled()},
+                    "compiled_hamming": hamming.compiled(),
+                    # the compiled nearest-image distances: none, one pass, or bounded by half-precision rows first
+                    "compiled_nearest": locations.compiled_nearest()},
         "runs": runs,
         "hierarchy": {}, "flat": {},
     }

@@ -24,6 +24,14 @@ GRAPH_NEIGHBOURS = 64
 _COMPILED_METRICS = {"euclidean": 0, "cosine": 1}
 
 
+def compiled_nearest() -> str:
+    """How nearest-image distances are computed here: ``"numpy"`` (the extension is not built),
+    ``"one pass"``, or ``"half-precision bounds"`` (Euclidean ones, on a CPU with F16C)."""
+    if _nearest is None:
+        return "numpy"
+    return "half-precision bounds" if _nearest.two_stage() else "one pass"
+
+
 class UnindexedImages:
     """A location's stand-in for an index of its images' local features where none is searched
     (``detector.image_search = image_words`` scores them by their fine words): it keeps nothing."""
