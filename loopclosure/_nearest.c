@@ -152,30 +152,29 @@ static inline float distance_of(float p, float sq, float qq, float qnorm, int me
     return 1.0f - (norms > 0.0f ? p / norms : 0.0f);
 }
 
-/* each run's images [starts[r], min(starts[r + 1], n)) in turn: the least distance of the run's
-   images lowers its location's entry of out (float64, one per location, filled with inf) */
+/* each image's distance in turn (four rows at once where they are whole SSE vectors: each row's
+   sum is a chain of dependent additions, so four interleave) into near (n floats of scratch), then
+   each run's images [starts[r], min(starts[r + 1], n)): the least of them lowers its location's
+   entry of out (float64, one per location, filled with inf) */
 static void nearest_loop(const float *rows, Py_ssize_t d, const float *sq, const float *q, float qq, float qnorm,
                          int metric, const int64_t *starts, const int64_t *run_location, Py_ssize_t runs,
-                         Py_ssize_t n, double *out) {
-    for (Py_ssize_t r = 0; r < runs && starts[r] < n; r++) {
-        Py_ssize_t i = starts[r], hi = r + 1 < runs && starts[r + 1] < n ? starts[r + 1] : n;
-        float best = INFINITY;
+                         Py_ssize_t n, float *near, double *out) {
+    Py_ssize_t i = 0;
 #if ROWS > 1
-        if (d % 4 == 0) {
-            float p[ROWS];
-            for (; i + ROWS <= hi; i += ROWS) {
-                dot_four(rows + i * d, q, d, p);
-                for (int j = 0; j < ROWS; j++) {
-                    float t = distance_of(p[j], sq[i + j], qq, qnorm, metric);
-                    best = t < best ? t : best;
-                }
-            }
+    if (d % 4 == 0)
+        for (float p[ROWS]; i + ROWS <= n; i += ROWS) {
+            dot_four(rows + i * d, q, d, p);
+            for (int j = 0; j < ROWS; j++)
+                near[i + j] = distance_of(p[j], sq[i + j], qq, qnorm, metric);
         }
 #endif
-        for (; i < hi; i++) {
-            float t = distance_of(dot(rows + i * d, q, d), sq[i], qq, qnorm, metric);
-            best = t < best ? t : best;
-        }
+    for (; i < n; i++)
+        near[i] = distance_of(dot(rows + i * d, q, d), sq[i], qq, qnorm, metric);
+    for (Py_ssize_t r = 0; r < runs && starts[r] < n; r++) {
+        Py_ssize_t hi = r + 1 < runs && starts[r + 1] < n ? starts[r + 1] : n;
+        float best = INFINITY;
+        for (Py_ssize_t j = starts[r]; j < hi; j++)
+            best = near[j] < best ? near[j] : best;
         /* the square root after the minimum: it keeps their order, so it is the same float */
         double dist = metric == EUCLIDEAN ? (double)sqrtf(best) : (double)best;
         if (dist < out[run_location[r]])
@@ -289,9 +288,9 @@ static PyObject *nearest_per_run(PyObject *self, PyObject *args) {
 #endif
     float *near = NULL;
     int64_t *chosen = NULL, *ends = NULL;
-    if (two_stage && (!(near = PyMem_RawMalloc(sizeof(float) * (n > 0 ? n : 1))) ||
-                      !(chosen = PyMem_RawMalloc(sizeof(int64_t) * (n > 0 ? n : 1))) ||
-                      !(ends = PyMem_RawMalloc(sizeof(int64_t) * (runs > 0 ? runs : 1))))) {
+    if (!(near = PyMem_RawMalloc(sizeof(float) * (n > 0 ? n : 1))) ||
+        (two_stage && (!(chosen = PyMem_RawMalloc(sizeof(int64_t) * (n > 0 ? n : 1))) ||
+                       !(ends = PyMem_RawMalloc(sizeof(int64_t) * (runs > 0 ? runs : 1)))))) {
         PyMem_RawFree(near);
         PyMem_RawFree(chosen);
         release_all(v, 8);
@@ -304,7 +303,8 @@ static PyObject *nearest_per_run(PyObject *self, PyObject *args) {
                        near, chosen, ends, v[5].buf);
 #endif
     if (!two_stage)
-        nearest_loop(v[0].buf, d, v[1].buf, v[2].buf, qq, qnorm, metric, starts, run_location, runs, n, v[5].buf);
+        nearest_loop(v[0].buf, d, v[1].buf, v[2].buf, qq, qnorm, metric, starts, run_location, runs, n, near,
+                     v[5].buf);
     Py_END_ALLOW_THREADS
     PyMem_RawFree(near);
     PyMem_RawFree(chosen);

@@ -95,7 +95,8 @@ class ImageDescriptors:
                 self._half, self._slack = half, np.resize(self._slack, capacity)
         self._rows[self.n] = g
         if self._halves:
-            self._half[self.n] = self._rows[self.n]
+            with np.errstate(over="ignore"):  # past float16's range the copy is inf, and its slack too
+                self._half[self.n] = self._rows[self.n]
             # rounded up, so that it is never less than the distance it stands for
             self._slack[self.n] = np.nextafter(np.float32(np.linalg.norm(
                 self._rows[self.n].astype(np.float64) - self._half[self.n].astype(np.float64)) * (1 + 1e-9)),
