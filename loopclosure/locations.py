@@ -123,8 +123,8 @@ class ImageDescriptors:
         frame at 21,815 images, five times the distances themselves. Where ``loopclosure._nearest``
         is built, Euclidean and cosine distances are one compiled pass over the rows that keeps
         only each run's minimum, and Euclidean ones are bounded first from the rows in half
-        precision, to the same floats: 1.2 ms a frame instead of 2.0-2.2 at 50,000 images of 128
-        dimensions (a synthetic drive's map)."""
+        precision, to the same floats: 1.3 ms a frame instead of 2.2-2.3 at 50,000 images of 128
+        dimensions of a synthetic drive's map (``benchmarks/nearest_images.py``)."""
         d = np.full(locations, np.inf)
         if n <= 0:
             return d
