@@ -78,6 +78,7 @@ class ImageDescriptors:
         self._halves = _nearest is not None and metric == "euclidean" and _nearest.two_stage()
         self._half = np.zeros((0, 0), dtype=np.float16)
         self._slack = np.zeros(0, dtype=np.float32)
+        self._halved = 0  # rows [0, _halved) have their copy: made in bulk before a search (a loaded map's at once)
 
     def append(self, g: np.ndarray, location: int) -> None:
         if self.n == len(self._rows):  # amortised growth: double the capacity
@@ -94,13 +95,6 @@ class ImageDescriptors:
                     half[:self.n] = self._half[:self.n]
                 self._half, self._slack = half, np.resize(self._slack, capacity)
         self._rows[self.n] = g
-        if self._halves:
-            with np.errstate(over="ignore"):  # past float16's range the copy is inf, and its slack too
-                self._half[self.n] = self._rows[self.n]
-            # rounded up, so that it is never less than the distance it stands for
-            self._slack[self.n] = np.nextafter(np.float32(np.linalg.norm(
-                self._rows[self.n].astype(np.float64) - self._half[self.n].astype(np.float64)) * (1 + 1e-9)),
-                np.float32(np.inf))
         if self.search == "hnsw":
             if self._graph is None:
                 self._graph = ImageGraph(g.size, self.metric)
@@ -136,6 +130,8 @@ class ImageDescriptors:
             q = np.ascontiguousarray(g, dtype=np.float32).reshape(-1)
             if q.size != self._rows.shape[1]:
                 raise ValueError(f"a descriptor of {q.size} dimensions against images of {self._rows.shape[1]}")
+            if self._halves:
+                self._copy_halves()
             half, slack = (self._half, self._slack) if self._halves else (None, None)
             _nearest.nearest_per_run(self._rows, half, slack, len(self._rows), q.size, self._sq, q, float(q @ q),
                                      float(np.linalg.norm(q)), _COMPILED_METRICS[self.metric], starts,
@@ -144,6 +140,19 @@ class ImageDescriptors:
         runs = int(np.searchsorted(starts, n))  # the runs that begin among the first n images
         np.minimum.at(d, run_location[:runs], np.minimum.reduceat(self.distances(g, n), starts[:runs]))
         return d
+
+    def _copy_halves(self) -> None:
+        """The half-precision copy of the rows appended since the last search, and how far each lies
+        from its row, rounded up so that it is never less than the distance it stands for."""
+        lo, hi = self._halved, self.n
+        if lo == hi:
+            return
+        with np.errstate(over="ignore", invalid="ignore"):  # past float16's range the copy is inf, its slack too
+            self._half[lo:hi] = self._rows[lo:hi]
+            gap = self._rows[lo:hi].astype(np.float64) - self._half[lo:hi].astype(np.float64)
+            slack = np.sqrt(np.einsum("ij,ij->i", gap, gap)).astype(np.float32)
+        self._slack[lo:hi] = np.nextafter(slack, np.float32(np.inf))
+        self._halved = hi
 
     def nearest_locations(self, g: np.ndarray, n: int, locations: int, limit: int) -> list[int]:
         """The ``limit`` locations whose nearest image among the first ``n`` is nearest to ``g``,

@@ -123,7 +123,8 @@ def test_images_alike_in_half_precision_are_told_apart_exactly():
     rows = np.vstack([base + i * step for i in range(6)] + [rng.standard_normal((4, 64)).astype(np.float32)])
     location = np.array([0] * 6 + [1] * 4)
     images = filled(rows, location, "euclidean")
-    assert len({images._half[i].tobytes() for i in range(6)}) == 1
+    images.nearest_per_location(rows[0], 10, 2)  # the copy is made before the first search
+    assert len({images._half[i].tobytes() for i in range(6)}) == 1 and images._half[0].any()
     for nearest in (0, 3, 5):
         q = rows[nearest] + (nearest - 2.5) * 4 * step  # beyond one end of the run, or inside it
         dist = np.sqrt(np.maximum(images._sq[:10] - 2.0 * np.einsum("ij,j->i", rows, q) + float(q @ q), 0.0))
