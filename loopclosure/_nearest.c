@@ -193,7 +193,7 @@ static inline void bounds(double near, double slack, double sq, double qq2, doub
         return;
     }
     double t_lo = near * (1.0 - spread) - slack, t_hi = near * (1.0 + spread) + slack;
-    double err = rounding * (sq + qq2);  /* (|x| + |q|)^2 <= 2 (|x|^2 + |q|^2), so twice over with the 2 below */
+    double err = rounding * (sq + qq2);
     t_lo = t_lo > 0.0 ? t_lo : 0.0;
     *lo = t_lo * t_lo - err;
     *up = t_hi * t_hi + err;
@@ -211,13 +211,15 @@ static void two_stage_loop(const float *rows, const uint16_t *half, const float 
                            const float *sq, const float *q, float qq, const int64_t *starts,
                            const int64_t *run_location, Py_ssize_t runs, Py_ssize_t n, float *near,
                            int64_t *chosen, int64_t *ends, double *out) {
+    /* spread: the float32 sum's relative error on near, twice over; rounding: numpy's formula's
+       (d + 4) u (|x| + |q|)^2, twice over, and twice again for (|x| + |q|)^2 <= 2 (|x|^2 + |q|^2) */
     const double u = 1.0 / 16777216.0, spread = (2.0 * (double)d + 8.0) * u;
     const double rounding = 2.0 * 2.0 * ((double)d + 4.0) * u;
     double qq2 = 0.0;
     for (Py_ssize_t k = 0; k < d; k++)
         qq2 += (double)q[k] * (double)q[k];
     half_distances(half, d, q, n, near);
-    Py_ssize_t total = 0, used = 0;  /* the chosen images, run after run; ends[r]: where run r's end */
+    Py_ssize_t total = 0, used = 0;  /* the chosen images, run after run; ends[r]: where run r's choices end */
     for (Py_ssize_t r = 0; r < runs && starts[r] < n; r++, used++) {
         Py_ssize_t hi = r + 1 < runs && starts[r + 1] < n ? starts[r + 1] : n;
         double bound = INFINITY, lo, up;
