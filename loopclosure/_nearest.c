@@ -152,6 +152,12 @@ static inline float distance_of(float p, float sq, float qq, float qnorm, int me
     return 1.0f - (norms > 0.0f ? p / norms : 0.0f);
 }
 
+/* where run r's images end among the first n (the runs that begin among them are those before
+   the first start at n or later) */
+static inline Py_ssize_t run_end(const int64_t *starts, Py_ssize_t runs, Py_ssize_t r, Py_ssize_t n) {
+    return r + 1 < runs && starts[r + 1] < n ? starts[r + 1] : n;
+}
+
 /* each image's distance in turn (four rows at once where they are whole SSE vectors: each row's
    sum is a chain of dependent additions, so four interleave) into near (n floats of scratch), then
    each run's images [starts[r], min(starts[r + 1], n)): the least of them lowers its location's
@@ -171,7 +177,7 @@ static void nearest_loop(const float *rows, Py_ssize_t d, const float *sq, const
     for (; i < n; i++)
         near[i] = distance_of(dot(rows + i * d, q, d), sq[i], qq, qnorm, metric);
     for (Py_ssize_t r = 0; r < runs && starts[r] < n; r++) {
-        Py_ssize_t hi = r + 1 < runs && starts[r + 1] < n ? starts[r + 1] : n;
+        Py_ssize_t hi = run_end(starts, runs, r, n);
         float best = INFINITY;
         for (Py_ssize_t j = starts[r]; j < hi; j++)
             best = near[j] < best ? near[j] : best;
@@ -221,7 +227,7 @@ static void two_stage_loop(const float *rows, const uint16_t *half, const float 
     half_distances(half, d, q, n, near);
     Py_ssize_t total = 0, used = 0;  /* the chosen images, run after run; ends[r]: where run r's choices end */
     for (Py_ssize_t r = 0; r < runs && starts[r] < n; r++, used++) {
-        Py_ssize_t hi = r + 1 < runs && starts[r + 1] < n ? starts[r + 1] : n;
+        Py_ssize_t hi = run_end(starts, runs, r, n);
         double bound = INFINITY, lo, up;
         for (Py_ssize_t j = starts[r]; j < hi; j++) {
             bounds(near[j], slack[j], sq[j], qq2, spread, rounding, &lo, &up);
